@@ -7,14 +7,13 @@ force of the previous interval (Jacobi, ``coupling.reset_local_model = 0``) or o
 interval (Gauss-Seidel, vehicle first, reset = 1). Wheel 1's mean contact force is compared
 with a 1e-5 s exchange.
 
-``SplitTrack`` is the prototype of the track-side frequency split proposed in
-docs/coupling.md (not yet in ``TrackModel``): the beam is loaded with the input force
-through a second-order low pass (250 Hz), the local SDOF the track sends carries the rest
-(integrated exactly), and its motion is added to rail_z / rail_vz.
+``split=True`` runs the track-side frequency split of docs/coupling.md
+(``coupling.split_frequency`` = 250 Hz, the default): the beam is loaded with the input
+force through a second-order low pass, the local SDOF the track sends carries the rest
+(integrated exactly), and its motion is added to rail_z / rail_vz; ``split=False`` sets it
+to 0 (the beam takes the whole force).
 """
 from __future__ import annotations
-
-import math
 
 import numpy as np
 import pytest
@@ -27,52 +26,6 @@ T_END = 0.2
 H_REF = 1e-5
 
 
-def sdof_step(m, k, c, z, v, f, dt):
-    """Exact response over dt of m z'' + c z' + k z = f (f held), vectorised over wheels."""
-    wn2 = k / m
-    sig = -0.5 * c / m
-    wd2 = wn2 - sig * sig
-    r = np.sqrt(np.abs(wd2))
-    rt = r * dt
-    cc = np.where(wd2 > 0, np.cos(rt), np.cosh(rt))
-    with np.errstate(invalid="ignore", divide="ignore"):
-        ss = np.where(rt > 1e-8, np.where(wd2 > 0, np.sin(rt), np.sinh(rt)) / np.where(r > 0, r, 1.0),
-                      dt)
-    e = np.exp(sig * dt)
-    y = z - f / k
-    return (e * (cc * y + ss * (v - sig * y)) + f / k,
-            e * (cc * v + ss * (sig * v - wn2 * y)))
-
-
-class SplitTrack(TrackModel):
-    """TrackModel with the track-side frequency split (prototype, docs/coupling.md)."""
-
-    def __init__(self, params=None, split_frequency=250.0, split_order=2, **kw):
-        super().__init__(params, **kw)
-        self.split_frequency = float(split_frequency)
-        self.split_order = int(split_order)
-
-    def initialize(self, wheel_x, static_loads=None, time=0.0):
-        super().initialize(wheel_x, static_loads, time)
-        p = np.zeros(self.n_wheels) if static_loads is None else np.asarray(static_loads, float)
-        self._lp = [p.copy() for _ in range(self.split_order)]
-        self._zeta = np.zeros(self.n_wheels)
-        self._zeta_v = np.zeros(self.n_wheels)
-
-    def step(self, dt, wheel_x, contact_force):
-        p = np.asarray(contact_force, dtype=float)
-        a = 1.0 - math.exp(-2.0 * math.pi * self.split_frequency * dt)
-        u = p
-        for j in range(self.split_order):
-            self._lp[j] = self._lp[j] + a * (u - self._lp[j])
-            u = self._lp[j]
-        m, k, c = self.rail_mass.copy(), self.rail_stiffness.copy(), self.rail_damping.copy()
-        super().step(dt, wheel_x, u)                # the beam: the low-passed force
-        self._zeta, self._zeta_v = sdof_step(m, k, c, self._zeta, self._zeta_v, p - u, dt)
-        self.rail_z = self.rail_z + self._zeta      # the local SDOF: the rest
-        self.rail_vz = self.rail_vz + self._zeta_v
-
-
 def _feed(veh, trk, interface):
     veh.set_inputs(rail_z=trk.rail_z, rail_vz=trk.rail_vz, irregularity=trk.irregularity,
                    irregularity_rate=trk.irregularity_rate,
@@ -83,8 +36,8 @@ def _feed(veh, trk, interface):
 def exchange_run(H, master="jacobi", interface=True, split=False, t_end=T_END):
     """(t, wheel-1 mean contact force) per macro step; stops early if the contact is lost
     or the force runs away (then fewer rows than macro steps)."""
-    params = {"irregularity.kind": 0}
-    trk = SplitTrack(params) if split else TrackModel(params)
+    trk = TrackModel({"irregularity.kind": 0,
+                      "coupling.split_frequency": 250.0 if split else 0.0})
     veh = VehicleModel({"coupling.reset_local_model": 0 if master == "jacobi" else 1})
     veh.initialize()
     trk.initialize(veh.wheel_x, veh.static_wheel_loads)

@@ -114,3 +114,30 @@ def test_outputs_follow_wheel_position(model):
     assert np.allclose(model.rail_mass, m) and np.allclose(model.rail_stiffness, k)
     assert np.allclose(model.rail_damping, c)
     assert model.rail_stiffness[3] == pytest.approx(model.rail_stiffness[0], rel=1e-12)  # period L_s
+
+
+def test_disk_cache_returns_the_computed_tables(tmp_path, monkeypatch):
+    """The local model (and the modes that set the internal step) are cached on disk by
+    everything they depend on: a second model loads them bit for bit, a changed parameter
+    or a damaged file recomputes."""
+    monkeypatch.setenv("METRO_COSIM_CACHE", str(tmp_path))
+    monkeypatch.delenv("METRO_COSIM_NO_DATA_CACHE", raising=False)
+    first = TrackModel({"irregularity.kind": 0})
+    second = TrackModel({"irregularity.kind": 0})
+    assert not first.local_model_cached and second.local_model_cached
+    for name in ("local_model_mass", "local_model_stiffness", "local_model_damping",
+                 "local_model_frequency"):
+        assert np.array_equal(getattr(first, name), getattr(second, name))
+    assert first.internal_step == second.internal_step
+    files = sorted((tmp_path / "track-local-model").glob("*.npz"))
+    assert len(files) == 1
+    files[0].write_bytes(b"not a npz file")
+    third = TrackModel({"irregularity.kind": 0})
+    assert not third.local_model_cached
+    assert np.array_equal(third.local_model_mass, first.local_model_mass)
+    stiffer = TrackModel({"irregularity.kind": 0, "fastener.stiffness": 1.3e8})
+    assert not stiffer.local_model_cached
+    assert np.all(stiffer.local_model_stiffness > first.local_model_stiffness)
+    assert len(list((tmp_path / "track-local-model").glob("*.npz"))) == 2
+    monkeypatch.setenv("METRO_COSIM_NO_DATA_CACHE", "1")
+    assert not TrackModel({"irregularity.kind": 0}).local_model_cached

@@ -15,6 +15,12 @@ P = 70e3
 
 @pytest.fixture(scope="module")
 def model():
+    """The beam alone: no frequency split (the split has its own test below)."""
+    return TrackModel({"irregularity.kind": 0, "coupling.split_frequency": 0.0})
+
+
+@pytest.fixture(scope="module")
+def split_model():
     return TrackModel({"irregularity.kind": 0})
 
 
@@ -94,13 +100,10 @@ def test_free_vibration_is_stable(model):
     assert _free_vibration_energy_ratio(model, 1.05) > 1e6
 
 
-@pytest.mark.parametrize("freq", [100.0, 900.0])
-def test_harmonic_response_matches_receptance(model, freq):
-    """Force F0 sin(w t) at wheel 1 (held per step as its exact step mean): the steady
-    amplitude of the rail under it equals |H(f)| F0 within 3 % (time integration accuracy
-    of Zhai's method at the default step; 900 Hz ~ the mesh frequency at 80 km/h)."""
+def harmonic_amplitude(model, freq, f0=1e4):
+    """Force F0 sin(w t) at wheel 1, held per step (dt = period/40) as its exact step mean:
+    the steady amplitude of the rail under it [m/N], and dt."""
     model.initialize(X0)
-    f0 = 1e4
     w = 2 * math.pi * freq
     dt = 1.0 / freq / 40
     t, zs, ts = 0.0, [], []
@@ -114,11 +117,38 @@ def test_harmonic_response_matches_receptance(model, freq):
     ts, zs = np.array(ts), np.array(zs)
     a = np.column_stack([np.sin(w * ts), np.cos(w * ts)])
     coef = np.linalg.lstsq(a, zs, rcond=None)[0]
-    amp = math.hypot(*coef)
+    return math.hypot(*coef) / f0, dt
+
+
+@pytest.mark.parametrize("freq", [100.0, 900.0])
+def test_harmonic_response_matches_receptance(model, freq):
+    """The beam's steady amplitude equals |H(f)| within 3 % (time integration accuracy of
+    Zhai's method at the default step; 900 Hz ~ the mesh frequency at 80 km/h)."""
+    amp, _ = harmonic_amplitude(model, freq)
     h = abs(model.point_receptance(X0[0], [freq])[0])
-    print(f"{freq:.0f} Hz: time-domain {amp / f0:.4e} m/N, receptance {h:.4e} m/N, "
-          f"diff {100 * (amp / f0 / h - 1):+.2f} %")
-    assert amp / f0 == pytest.approx(h, rel=0.03)
+    print(f"{freq:.0f} Hz: time-domain {amp:.4e} m/N, receptance {h:.4e} m/N, "
+          f"diff {100 * (amp / h - 1):+.2f} %")
+    assert amp == pytest.approx(h, rel=0.03)
+
+
+@pytest.mark.parametrize("freq", [100.0, 250.0, 900.0])
+def test_split_response_is_beam_below_and_local_model_above(split_model, freq):
+    """With the frequency split the rail under the wheel answers H_beam G + H_local (1 - G):
+    G the two discrete first-order low passes at coupling.split_frequency (per exchange),
+    H_local = 1/(k - m w^2 + i w c) the local model the track sends. Amplitude within 3 %."""
+    m = split_model
+    amp, dt = harmonic_amplitude(m, freq)
+    w = 2 * math.pi * freq
+    alpha = 1.0 - math.exp(-2 * math.pi * m.parameters["coupling.split_frequency"] * dt)
+    z = np.exp(1j * w * dt)
+    g = (alpha / (1.0 - (1.0 - alpha) / z)) ** 2
+    mass, k, c = (v[0] for v in m.local_model([X0[0]]))
+    h_local = 1.0 / (k - mass * w * w + 1j * w * c)
+    h_beam = m.point_receptance(X0[0], [freq])[0]
+    expected = abs(h_beam * g + h_local * (1.0 - g))
+    print(f"{freq:.0f} Hz: split {amp:.4e} m/N, expected {expected:.4e} m/N, beam "
+          f"{abs(h_beam):.4e}, local model {abs(h_local):.4e}")
+    assert amp == pytest.approx(expected, rel=0.03)
 
 
 def test_internal_step_from_stiffest_mode(model):

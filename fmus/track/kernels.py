@@ -222,7 +222,29 @@ def check_inputs(xend, p, lo, hi):
 
 
 @njit(cache=True)
-def exchange(state, xio, out, fpar, ipar, diag, phif, psif, fslab, irr, loc):
+def sdof_response(m, k, c, z, v, f, dt):
+    """Exact response over ``dt`` of m z'' + c z' + k z = f (f held) from (z, v).
+
+    Returns (z, v) at the end. Under-, critically and over-damped cases; m, k > 0."""
+    wn2 = k / m
+    sig = -0.5 * c / m
+    wd2 = wn2 - sig * sig
+    r = math.sqrt(abs(wd2))
+    rt = r * dt
+    if wd2 > 0.0:
+        cc = math.cos(rt)
+        ss = math.sin(rt) / r if rt > 1e-8 else dt
+    else:
+        cc = math.cosh(rt)
+        ss = math.sinh(rt) / r if rt > 1e-8 else dt
+    e = math.exp(sig * dt)
+    y = z - f / k
+    return (e * (cc * y + ss * (v - sig * y)) + f / k,
+            e * (cc * v + ss * (sig * v - wn2 * y)))
+
+
+@njit(cache=True)
+def exchange(state, xio, out, fpar, ipar, diag, phif, psif, fslab, irr, loc, split):
     """One exchange: ``advance`` then every output at the wheels at the end of the step.
 
     Packed arguments (few, so the call from Python is cheap):
@@ -236,6 +258,12 @@ def exchange(state, xio, out, fpar, ipar, diag, phif, psif, fslab, irr, loc):
     The inputs are checked first (``fpar[14]``, ``fpar[15]``: allowed wheel range); the
     return value is (wheel index, code) as :func:`check_inputs`, and nothing is changed
     unless the code is 0.
+
+    Frequency split (``fpar[16]`` = cut-off f_s [Hz], 0 = off; docs/coupling.md): the beam
+    is loaded with the loads through two first-order low passes (``split`` rows 0, 1,
+    updated once per exchange), and the rest, p - low pass, drives the local model sent at
+    the previous exchange (``split`` rows 4-6: m, k, c), integrated exactly (rows 2, 3:
+    its displacement and velocity), whose motion is added to rail_z and rail_vz.
     """
     bad, code = check_inputs(xio[1], xio[2], fpar[14], fpar[15])
     if code != 0:
@@ -251,8 +279,21 @@ def exchange(state, xio, out, fpar, ipar, diag, phif, psif, fslab, irr, loc):
     n_rail = ipar[2]
     xprev = xio[0]
     xend = xio[1]
+    fsplit = fpar[16]
+    load = xio[2]
+    nw = xend.shape[0]
+    if nsub > 0 and fsplit > 0.0:
+        alpha = 1.0 - math.exp(-2.0 * math.pi * fsplit * dt)
+        load = np.empty(nw)
+        for i in range(nw):
+            split[0, i] += alpha * (xio[2, i] - split[0, i])
+            split[1, i] += alpha * (split[0, i] - split[1, i])
+            load[i] = split[1, i]
+            split[2, i], split[3, i] = sdof_response(split[4, i], split[5, i], split[6, i],
+                                                     split[2, i], split[3, i],
+                                                     xio[2, i] - load[i], dt)
     if nsub > 0:
-        advance(state, nsub, h, ipar[1], xprev, xend, xio[2], diag, phif, psif, fslab, n_rail,
+        advance(state, nsub, h, ipar[1], xprev, xend, load, diag, phif, psif, fslab, n_rail,
                 ipar[3], kf, tau, x0, length, scale, fpar[7], fpar[8])
     rail_z = out[0]
     rail_vz = out[1]
@@ -270,4 +311,10 @@ def exchange(state, xio, out, fpar, ipar, diag, phif, psif, fslab, irr, loc):
         out[4, i] = periodic_linear(loc[0], fpar[12], fpar[13], xend[i])
         out[5, i] = periodic_linear(loc[1], fpar[12], fpar[13], xend[i])
         out[6, i] = periodic_linear(loc[2], fpar[12], fpar[13], xend[i])
+        if fsplit > 0.0:
+            rail_z[i] += split[2, i]
+            rail_vz[i] += split[3, i]
+            split[4, i] = out[4, i]
+            split[5, i] = out[5, i]
+            split[6, i] = out[6, i]
     return -1, 0

@@ -26,6 +26,7 @@ import numpy as np
 import scipy.linalg as sla
 from scipy.optimize import brentq
 
+from ..common.cache import cached_arrays, digest
 from ..common.parameters import ParameterError, ParameterSet
 from . import kernels
 from .irregularity import ProfileFileError, build_profile
@@ -38,6 +39,8 @@ __all__ = ["TrackModel", "TrackInputError", "TRACK_PARAMETERS", "TRACK_STRING_PA
 LOCAL_MODEL_POINTS = 16
 #: the local model's resonance is searched below this fraction of the pinned-pinned frequency
 LOCAL_MODEL_BAND = 0.75
+#: bump when the local model's computation changes (invalidates its disk cache)
+LOCAL_MODEL_CACHE_VERSION = "local-model-1"
 
 
 class TrackInputError(ValueError):
@@ -143,6 +146,8 @@ class TrackModel:
         self._build_local_model()
         self._pack()
         self.state = np.zeros((4, self.n_dof))
+        # frequency split (kernels.exchange): low passes, local-model motion, its m, k, c
+        self._split = np.zeros((7, self.n_wheels))
         self.time = 0.0
         self._restart = 1
         self._h_last = -1.0
@@ -251,10 +256,16 @@ class TrackModel:
         self.irregularity_rms = self.profile.rms_band
 
     def _choose_step(self) -> None:
-        w2, vecs = np.linalg.eigh(self.K)
-        w2 = np.maximum(w2, 1e-30)
+        def compute():
+            w2, vecs = np.linalg.eigh(self.K)
+            return {"w2": w2, "cdiag": np.einsum("ij,ij->j", vecs, self.C @ vecs)}
+
+        # the undamped modes' frequencies and modal damping (cached on disk as the local model)
+        tab, _ = cached_arrays("track-modes", digest(LOCAL_MODEL_CACHE_VERSION, self.K, self.C),
+                               compute)
+        w2 = np.maximum(tab["w2"], 1e-30)
         omega = np.sqrt(w2)
-        cdiag = np.einsum("ij,ij->j", vecs, self.C @ vecs)
+        cdiag = tab["cdiag"]
         zeta = cdiag / (2.0 * omega)
         lim = zhai_stability_limit(zeta)
         with np.errstate(divide="ignore"):
@@ -391,8 +402,18 @@ class TrackModel:
         self.local_model_period = self.slab_length
         n = LOCAL_MODEL_POINTS * self.fasteners_per_slab
         xs = ref + self.slab_length * np.arange(n) / n
-        _, k, c = self.local_model_moments(xs)
-        fq = self.phase_resonance(xs)
+
+        def compute():
+            _, k, c = self.local_model_moments(xs)
+            return {"k": k, "c": c, "fq": self.phase_resonance(xs)}
+
+        # the phase resonance needs the 2D x 2D eigen-decomposition (0.5-17 s with OpenBLAS
+        # threads on 2 cores): cached on disk by everything it depends on
+        key = digest(LOCAL_MODEL_CACHE_VERSION, LOCAL_MODEL_BAND, self.pinned_pinned_frequency,
+                     self.K, self.C, xs, self.x_start, self.length, self.rail_scale,
+                     self.rail_wavenumbers)
+        tab, self.local_model_cached = cached_arrays("track-local-model", key, compute)
+        k, c, fq = tab["k"], tab["c"], tab["fq"]
         self.local_model_fallback = bool(np.any(~np.isfinite(fq)))
         winkler = math.sqrt(self.support_stiffness_per_length / self.m_rail) / (2 * math.pi)
         fq = np.where(np.isfinite(fq), fq, winkler)
@@ -437,7 +458,8 @@ class TrackModel:
         self._fpar = np.array([0.0, 0.0, self.kf, self.tau, self.x_start, self.length,
                                self.rail_scale, ZHAI_PSI, ZHAI_PHI, prof.x0, prof.dx,
                                prof.period, self.local_model_reference, self.local_model_period,
-                               self.x_start + self.margin, self.x_end - self.margin])
+                               self.x_start + self.margin, self.x_end - self.margin,
+                               float(self.parameters["coupling.split_frequency"])])
         self._ipar = np.array([0, 0, self.n_rail, self.nsm], dtype=np.int64)
         self._irr = np.ascontiguousarray(np.stack([prof.z, prof.dz]))
         self._loc = np.ascontiguousarray(np.stack([self.local_model_mass,
@@ -462,7 +484,7 @@ class TrackModel:
         self._ipar[1] = self._restart
         bad, code = kernels.exchange(self.state, xio, out, self._fpar, self._ipar, self.diag,
                                      self.phif, self.psif, self.fastener_slab, self._irr,
-                                     self._loc)
+                                     self._loc, self._split)
         if code:
             self._raise_input(int(bad), int(code), xio[1], xio[2], xname, pname)
         (self.rail_z, self.rail_vz, self.irregularity, self.irregularity_rate, self.rail_mass,
@@ -494,6 +516,10 @@ class TrackModel:
         self._h_last = -1.0
         self._x = x.copy()
         self._initialized = True
+        # the split starts settled: the low passes at the static loads, the local model at rest
+        self._split = np.zeros((7, self.n_wheels))
+        self._split[0] = p
+        self._split[1] = p
         self._run(0, 0.0, 0.0, x, x, p, "wheel_x", "static_loads")
 
     def step(self, dt: float, wheel_x, contact_force) -> None:
@@ -520,7 +546,7 @@ class TrackModel:
     # ------------------------------------------------------------------ state
     def get_state(self) -> dict:
         """A deep copy of everything ``step`` depends on (for FMU get/set state)."""
-        return {"state": self.state.copy(), "time": self.time, "restart": self._restart,
+        return {"state": self.state.copy(), "split": self._split.copy(), "time": self.time, "restart": self._restart,
                 "h_last": self._h_last, "x": self._x.copy(), "initialized": self._initialized,
                 "outputs": [a.copy() for a in (self.rail_z, self.rail_vz, self.irregularity,
                                                self.irregularity_rate, self.rail_mass,
@@ -530,6 +556,7 @@ class TrackModel:
 
     def set_state(self, s: dict) -> None:
         self.state = s["state"].copy()
+        self._split = s["split"].copy()
         self.time = s["time"]
         self._restart = s["restart"]
         self._h_last = s["h_last"]

@@ -128,6 +128,16 @@ TRACK_PARAMETERS: tuple[Parameter, ...] = (
     Parameter("irregularity.defect_shape", 0, "1",
               "Shape of the isolated defect: 0 cosine dip, 1 dipped joint (V, linear ramps "
               "to the joint at the centre)", "", source="chosen", min=0, max=1, kind="integer"),
+    # --- wheel-rail exchange ---------------------------------------------------------------
+    nonnegative("coupling.split_frequency", 250.0, "Hz",
+                "Frequency split of the wheel-rail exchange: the beam is loaded with the contact "
+                "force through two first-order low passes at this cut-off, the rest drives the "
+                "local rail model sent to the vehicle, whose motion is added to rail_z and "
+                "rail_vz (0 = off: the beam takes the whole force)", "f_s",
+                source="chosen: docs/coupling.md, 'Jacobi with the slab track' (stable and "
+                "accurate Jacobi and Gauss-Seidel exchange from 5e-5 to 2e-4 s; the contact "
+                "force's content lies below ~150 Hz, the track's local-model resonance near "
+                "250 Hz)"),
     # --- solver ----------------------------------------------------------------------
     Parameter("solver.safety_factor", 0.8, "1",
               "Internal step = factor x Zhai's explicit stability limit for the stiffest "

@@ -342,6 +342,21 @@ N_OUT = 49
 
 
 @njit(cache=True)
+def store_inputs(values, inp):
+    """Copy the 32 inputs (rows of :data:`INPUTS` order, wheel 1..4; flat) into ``inp``
+    if every value is finite and the rail's m, k, c are >= 0; else return the flat index
+    of the first bad value and change nothing (-1 = stored)."""
+    n = inp.shape[1]
+    for j in range(values.shape[0]):
+        x = values[j]
+        if not math.isfinite(x) or (j >= IN_RAIL_M * n and x < 0.0):
+            return j
+    for j in range(values.shape[0]):
+        inp[j // n, j % n] = values[j]
+    return -1
+
+
+@njit(cache=True)
 def pack_outputs(q, v, a, aux, p_mean, wheel_x0, out):
     """Outputs in the order of model.OUTPUT_NAMES into ``out`` (N_OUT,)."""
     for k in range(4):

@@ -223,14 +223,14 @@ class VehicleModel:
 
     def set_input_matrix(self, values) -> None:
         """Set all 32 inputs at once: rows in the order of :data:`INPUTS`, columns wheel 1..4."""
-        vals = np.asarray(values, dtype=float).reshape(K.N_IN, N_WHEELS)
-        bad = ~np.isfinite(vals)
-        bad[K.IN_RAIL_M:] |= vals[K.IN_RAIL_M:] < 0.0
-        if bad.any():
-            row, k = (int(i) for i in np.argwhere(bad)[0])
-            name = list(INPUTS)[row].format(k + 1)
-            self.set_input(name, vals[row, k])  # raises with the reason
-        self.inp[:] = vals
+        vals = values if type(values) is np.ndarray and values.dtype == np.float64 \
+            else np.asarray(values, dtype=float)
+        if vals.size != K.N_IN * N_WHEELS:
+            raise VehicleInputError(f"set_input_matrix needs {K.N_IN * N_WHEELS} values, got {vals.size}")
+        j = K.store_inputs(vals.reshape(-1), self.inp)
+        if j >= 0:
+            row, k = divmod(int(j), N_WHEELS)
+            self.set_input(list(INPUTS)[row].format(k + 1), vals.reshape(-1)[j])  # raises
 
     def set_input(self, name: str, value: float) -> None:
         """Set one exchanged input by its FMI name (``wheel2.rail_z``)."""
