@@ -12,6 +12,7 @@ SI units (speeds in m/s; the km/h values are given in the descriptions).
 from __future__ import annotations
 
 from ..common.parameters import Parameter, ParameterError, ParameterSet, nonnegative, positive
+from ..common.shared_parameters import GEAR_TEETH, PINION_TEETH, WHEEL_RADIUS
 
 KMH = 1.0 / 3.6
 
@@ -44,11 +45,9 @@ TRACTION_PARAMETERS: tuple[Parameter, ...] = (
               "assumed: the paper's ramp cannot start at zero force; 10 % of F_0 (0.1 m/s2) starts "
               "the car at once, the speed then grows exponentially and reaches 2 km/h after about "
               "1.5 s", min=0.0, max=1.0, min_exclusive=True),
-    Parameter("gear.pinion_teeth", 20, "1", "Number of teeth of the pinion (gear ratio z_g/z_p)",
-              "Z_g (pinion)", "paper Table 1", min=1, max=1000, kind="integer"),
-    Parameter("gear.gear_teeth", 107, "1", "Number of teeth of the gear wheel (gear ratio z_g/z_p)",
-              "Z_g (gear)", "paper Table 1", min=1, max=1000, kind="integer"),
-    positive("wheel.radius", 0.42, "m", "Wheel rolling radius", "R_0", "paper Table 2"),
+    PINION_TEETH,
+    GEAR_TEETH,
+    WHEEL_RADIUS,
     Parameter("gear.efficiency", 0.975, "1",
               "Efficiency of the gear stage: motor torque T = F R_0 / (4 (z_g/z_p) eta) for a "
               "tractive effort F at the rims", "eta",

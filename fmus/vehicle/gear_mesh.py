@@ -171,6 +171,7 @@ from scipy.optimize import brentq
 
 from ..common.parameters import (Parameter, ParameterError, ParameterSet, nonnegative,
                                     positive)
+from ..common.shared_parameters import GEAR_TEETH, PINION_TEETH
 
 __all__ = [
     "GEAR_PARAMETERS", "gear_values", "check_gear_relations", "GearGeometry", "gear_geometry",
@@ -196,10 +197,8 @@ GEAR_PARAMETERS: tuple[Parameter, ...] = (
     nonnegative("gear.tip_clearance_coefficient", 0.25, "1", "Tip clearance coefficient "
                 "(dedendum = (h_a* + c*) m)", "c_n"),
     positive("gear.face_width", 0.09, "m", "Face width", "W"),
-    Parameter("gear.pinion_teeth", 20, "1", "Number of teeth of the pinion", "Z_g (pinion)",
-              min=3, kind="integer"),
-    Parameter("gear.gear_teeth", 107, "1", "Number of teeth of the gear (wheel)", "Z_g (gear)",
-              min=3, kind="integer"),
+    PINION_TEETH,
+    GEAR_TEETH,
     Parameter("gear.pinion_profile_shift", 0.362, "1", "Profile shift coefficient of the pinion",
               "X_n (pinion)", min=-1.5, max=1.5),
     Parameter("gear.gear_profile_shift", 0.151, "1", "Profile shift coefficient of the gear",

@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 
 from ..common.parameters import Parameter, ParameterError, ParameterSet, nonnegative, positive
+from ..common.shared_parameters import WHEEL_RADIUS
 from .gear_mesh import GEAR_PARAMETERS, check_gear_relations
 
 _ASSUMED = "assumed (not in the paper)"
@@ -122,7 +123,7 @@ DRIVETRAIN_PARAMETERS = (
 GEOMETRY_PARAMETERS = (
     positive("vehicle.bogie_semi_spacing", 7.85, "m", "Semi-longitudinal distance between bogie centres", "L_c"),
     positive("bogie.semi_wheelbase", 1.1, "m", "Semi-longitudinal distance between wheelsets in a bogie", "l_t"),
-    positive("wheel.radius", 0.42, "m", "Wheel rolling radius", "R_0"),
+    WHEEL_RADIUS,
     positive("motor.mount_offset_x", 0.336, "m", "Longitudinal distance from the motor centre to its "
              "suspension point on the bogie frame", "l_m"),
     nonnegative("motor.mount_offset_z", 0.22, "m", "Vertical distance from the motor centre down to its "
