@@ -92,11 +92,13 @@ def test_vibration_grows_with_speed(run7):
         assert _rms(d, name, late) > _rms(d, name, early), name
 
 
-@pytest.mark.xfail(strict=True, reason="vehicle model: at 5-7 s the wheelsets' vertical acceleration (RMS "
-                   "0.45-0.5 m/s2; 0.13 m/s2 below 500 Hz) exceeds the motors' and bogies' (0.03-0.07): the mesh "
-                   "force acts on the wheelset directly while the motor hangs on the soft gearbox-motor link "
-                   "(a heavier pinion, 0.07 kg m2, makes it larger); the paper finds motor > bogie = wheelset "
-                   ">> car body. Open.")
+@pytest.mark.xfail(strict=True, reason="not reproduced with the paper's Eqs. 12-14 and Table 2 "
+                   "(docs/vehicle.md, 'Vertical vibration ranking'): at 5-7 s the wheelsets' vertical "
+                   "acceleration (RMS 0.45-0.5 m/s2) exceeds the motors' and bogies' (0.03-0.07). The mesh "
+                   "force acts on the gearbox and the wheelset directly; the motor feels it only through the "
+                   "7e6 N/m gearbox-motor link (transmissibility ~0.005 at the mesh frequency). Only a ~100x "
+                   "stiffer link reverses the order; no parameter the paper lacks does. The paper's order "
+                   "appears below 100 Hz.")
 def test_vibration_ranking_at_speed(run7):
     _, d = run7
     late = d["time"] > 5.0

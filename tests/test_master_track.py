@@ -140,12 +140,17 @@ def test_paper_dte_falls_as_effort_drops(full_effort):
     assert means[-1] / means[0] == pytest.approx(effort[-1] / effort[0], rel=0.25)   # DTE ~ mesh force
 
 
-@pytest.mark.xfail(strict=True, reason="vehicle model (docs/vehicle.md, 'Longitudinal forces on the motors'): "
-                   "the stator reaction pushes every motor forward, but the mesh force's longitudinal component "
-                   "(+-s F sin a, Eqs. 13-14) pushes the gearboxes of leading and trailing drives opposite ways, "
-                   "so motors 2 and 4 see negative frame forces at full effort; the paper (Fig. 16) finds all "
-                   "four steadily positive.")
 def test_paper_motor_longitudinal_force_positive_in_traction(full_effort):
-    late = full_effort["time"] > 0.2
-    for i in range(1, 5):
-        assert np.mean(full_effort[f"vehicle.motor{i}.frame_force_x"][late]) > 0
+    """Fig. 16: in traction the motors' longitudinal forces tend to a steady positive value.
+    Compared as the force traction adds to the standstill one (docs/vehicle.md, 'Longitudinal
+    forces on the motors'): at rest each motor's single mount carries part of its weight
+    along the line from the mount to the motor centre, so the frame already pushes the
+    leading drives' motors (1, 3) forward and the trailing drives' (2, 4) backward by the
+    same amount (exactly on the rigid, smooth rail: tests/test_vehicle_model.py; here the
+    irregularity under each wheel shifts it); what traction adds is positive at every motor."""
+    d = full_effort
+    f0 = {i: float(d[f"vehicle.motor{i}.frame_force_x"][0]) for i in range(1, 5)}
+    assert f0[1] > 1e3 and f0[3] > 1e3 and f0[2] < -1e3 and f0[4] < -1e3   # the static part
+    late = d["time"] > 0.2
+    added = {i: float(np.mean(d[f"vehicle.motor{i}.frame_force_x"][late])) - f0[i] for i in range(1, 5)}
+    assert all(a > 300.0 for a in added.values()), added

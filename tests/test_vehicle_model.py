@@ -54,6 +54,21 @@ def test_levelled_suspension_steeve_carries_gearbox_share(model):
     assert np.ptp(steeve) < 1e-6 * steeve.mean()
 
 
+def test_motor_mount_force_at_rest_passes_through_motor_centre(model):
+    """At rest the motor hangs on its single mount and on the gearbox link at its centre
+    (no moment there, no stator reaction): the mount force points at the motor centre,
+    F_x / F_z = -s l_m / h_m, so the frame pushes the leading drives' motors (1, 3) forward
+    and the trailing drives' (2, 4) backward by the same amount, and the vertical share it
+    implies is part of the motor's weight (docs/vehicle.md)."""
+    out = model.outputs()
+    fx = np.array([out[f"motor{i}.frame_force_x"] for i in range(1, 5)])
+    assert fx[0] > 0 and fx[2] > 0 and fx[1] < 0 and fx[3] < 0
+    assert np.allclose(np.abs(fx), abs(fx[0]), rtol=1e-6)
+    p = model.parameters
+    fz = abs(fx[0]) * p["motor.mount_offset_z"] / p["motor.mount_offset_x"]
+    assert 0.1 * p["motor.mass"] * p["gravity"] < fz < p["motor.mass"] * p["gravity"]
+
+
 def test_operating_centre_distance_matches_paper_l_gbw(model):
     assert model.gear.operating_centre_distance == pytest.approx(
         model.parameters["gearbox.pinion_gear_distance"], rel=5e-3)

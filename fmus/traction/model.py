@@ -103,15 +103,15 @@ class TractionModel:
 
     def speed_from_rotors(self, rotor_speed) -> float:
         """Speed estimate from the rotor speeds [m/s]: mean(omega_r) R_0 / i."""
-        w = [float(x) for x in np.asarray(rotor_speed, dtype=float).reshape(-1)]
+        w = rotor_speed if type(rotor_speed) is list else \
+            np.asarray(rotor_speed, dtype=float).reshape(-1).tolist()
         return sum(w) / len(w) * self.radius / self.ratio
 
     # -- inputs --------------------------------------------------------------------------
     def set_inputs(self, rotor_speed=None, command=None) -> None:
         """Rotor speeds of motors 1..4 [rad/s] and the traction command (0..1)."""
         if rotor_speed is not None:
-            w = ([float(x) for x in rotor_speed] if isinstance(rotor_speed, (list, tuple))
-                 else [float(x) for x in np.asarray(rotor_speed, dtype=float).reshape(-1)])
+            w = np.asarray(rotor_speed, dtype=float).reshape(-1).tolist()  # floats, one pass
             if len(w) != N_MOTORS:
                 raise TractionInputError(f"rotor_speed needs {N_MOTORS} values, got {len(w)}")
             for i, x in enumerate(w):
