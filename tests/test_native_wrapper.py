@@ -722,3 +722,256 @@ def test_c_host_overhead_both_binaries(null_fmu, c_host, tmp_path, record_proper
           f"[exit status]: ours {res['ours'][1]} [{res['ours'][0]}], "
           f"pythonfmu {res['pythonfmu'][1]} [{res['pythonfmu'][0]}; stderr {res['pythonfmu'][2]!r}]")
     assert res["ours"][0] == 0 and len(res["ours"][1]) == 2, res["ours"]
+
+
+# -- fmi2GetReal / fmi2SetReal fast path (ArraySlave's value and flag arrays, served in C) ------
+PROBE_SLAVE = '''
+from fmus.common.fmu_base import ArraySlave, Var
+
+
+class {ident}(ArraySlave):
+    """ArraySlave with each kind of variable; counts the Python get/set calls and records
+    what the model saw at each step. Value references: p 0, k 1, s 2, u0..u3 3..6,
+    y0..y2 7..9."""
+
+    instances = []
+
+    @classmethod
+    def declare_variables(cls, defaults=None):
+        return [Var("p", "parameter", "1", "a real parameter", 2.0),
+                Var("k", "parameter", "1", "an integer parameter", 3.0, "integer"),
+                Var("s", "parameter", "", "a string parameter", "abc", "string"),
+                *[Var(f"u{{i}}", "input", "1", f"input {{i}}", 0.5 * i) for i in range(4)],
+                *[Var(f"y{{i}}", "output", "1", f"output {{i}}", 0.0) for i in range(3)]]
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.calls = {{"set_real": 0, "get_real": 0}}
+        self.seen = []
+        type(self).instances.append(self)
+
+    def set_real(self, vrs, values):
+        self.calls["set_real"] += 1
+        super().set_real(vrs, values)
+
+    def get_real(self, vrs):
+        self.calls["get_real"] += 1
+        return super().get_real(vrs)
+
+    def initialize_model(self):
+        self.write([7, 8, 9], [self.value("p"), float(self.value("k")), 0.0])
+
+    def step_model(self, current_time, step_size):
+        u = self.read([3, 4, 5, 6])
+        self.seen.append(u.tolist())
+        self.write([7, 8, 9], [u.sum(), self.value("p") * u[0], current_time + step_size])
+'''
+P_VR, K_VR, U_VRS, Y_VRS, N_VARS = 0, 1, [3, 4, 5, 6], [7, 8, 9], 10
+
+
+@pytest.fixture(scope="module")
+def probe_fmu(tmp_path_factory):
+    """A pythonfmu-built FMU of an ArraySlave subclass, with our binary."""
+    from pythonfmu.builder import FmuBuilder
+
+    ident = f"native_probe_{os.getpid()}"
+    d = tmp_path_factory.mktemp("probe_fmu")
+    script = d / "src" / f"{ident}.py"
+    script.parent.mkdir()
+    script.write_text(PROBE_SLAVE.format(ident=ident))
+    saved_path = list(sys.path)
+    try:
+        ref = FmuBuilder.build_FMU(script, dest=d / "ref")
+    finally:
+        sys.path[:] = saved_path
+        sys.modules.pop(ident, None)
+    ours = install_into_fmu(ref, ident, d / "ours" / f"{ident}.fmu")
+    md = read_model_description(str(ours))
+    assert [v.valueReference for v in md.modelVariables if v.causality == "input"] == U_VRS
+    return SimpleNamespace(ident=ident, path=ours, md=md, unzipped=Path(extract(str(ours), str(d / "x"))))
+
+
+class Probe:
+    """One instance of the probe FMU under FMPy: raw calls returning the status, and the
+    Python slave object behind it (this process's interpreter)."""
+
+    def __init__(self, probe_fmu, name="probe"):
+        self.rec = LogRecorder()
+        self.name = name
+        self.fmu = FMU2Slave(guid=probe_fmu.md.guid, unzipDirectory=str(probe_fmu.unzipped),
+                             modelIdentifier=probe_fmu.ident, instanceName=name)
+        self.fmu.instantiate(callbacks=self.rec.callbacks, loggingOn=False)
+        self.cls = getattr(sys.modules[probe_fmu.ident], probe_fmu.ident)
+        self.slave = self.cls.instances[-1]
+        self.f, self.c = self.fmu._functions, self.fmu.component
+
+    def set(self, vrs, values) -> int:
+        n = len(vrs)
+        return self.f["fmi2SetReal"](self.c, (ctypes.c_uint * n)(*vrs), n, (ctypes.c_double * n)(*values))
+
+    def get(self, vrs):
+        n = len(vrs)
+        out = (ctypes.c_double * n)(*([-123.0] * n))
+        status = self.f["fmi2GetReal"](self.c, (ctypes.c_uint * n)(*vrs), n, out)
+        return status, list(out)
+
+    def init(self):
+        self.fmu.setupExperiment(startTime=0.0)
+        self.fmu.enterInitializationMode()
+        self.fmu.exitInitializationMode()
+
+    def step(self, t, h=H) -> int:
+        return self.f["fmi2DoStep"](self.c, t, h, 1)
+
+    def errors(self) -> list[str]:
+        return self.rec.messages(status=3)
+
+    def close(self):
+        self.fmu.terminate()
+        self.fmu.freeInstance()
+
+
+def test_fast_path_values_reach_the_model_and_come_back(probe_fmu):
+    p = Probe(probe_fmu)
+    try:
+        slave = p.slave
+        st, starts = p.get([P_VR, *U_VRS, *Y_VRS])
+        assert st == 0 and starts == [2.0, 0.0, 0.5, 1.0, 1.5, 0.0, 0.0, 0.0]
+        # before initialization: a Real parameter and the inputs
+        assert p.set([P_VR], [4.0]) == 0
+        assert p.set(U_VRS, [1.0, -2.0, 3.5, 1e300]) == 0
+        assert slave.value("p") == 4.0 and slave.read(U_VRS).tolist() == [1.0, -2.0, 3.5, 1e300]
+        assert p.get([6, 5, 4, 3, P_VR]) == (0, [1e300, 3.5, -2.0, 1.0, 4.0])
+        p.init()
+        assert p.get(Y_VRS) == (0, [4.0, 3.0, 0.0])  # written by initialize_model from p and k
+        t = 0.0
+        for k in range(5):
+            u = [float(k), 2.0 * k + 0.25, -float(k), 0.125]
+            assert p.set(U_VRS, u) == 0
+            assert p.step(t) == 0
+            t += H
+            assert slave.seen[-1] == u, "the model must see exactly the values set"
+            assert p.get(Y_VRS) == (0, [sum(u), 4.0 * u[0], t])
+            assert p.get(U_VRS) == (0, u)
+        assert slave.calls == {"set_real": 0, "get_real": 0}, "Real inputs/outputs must not go through Python"
+        assert not p.errors()
+        # a non-Real variable goes through Python, with the same result as before
+        assert p.get([K_VR]) == (0, [3.0])
+        assert slave.calls["get_real"] == 1
+    finally:
+        p.close()
+
+
+@pytest.mark.parametrize("bad", [float("nan"), float("inf"), float("-inf")])
+def test_non_finite_input_refused_with_message(probe_fmu, bad):
+    p = Probe(probe_fmu, "nonfinite")
+    try:
+        p.init()
+        assert p.set(U_VRS, [1.0, 2.0, 3.0, 4.0]) == 0
+        assert p.set([U_VRS[1]], [bad]) == 3
+        assert p.set([U_VRS[2], U_VRS[1]], [7.0, bad]) == 3
+        assert p.errors() == [f"fmi2SetReal: nonfinite: input 'u1' = {bad!r} is not finite (NaN or infinite); refused"] * 2
+        assert p.slave.calls["set_real"] == 2  # refused by the Python path
+        assert p.get(U_VRS) == (0, [1.0, 2.0, 7.0, 4.0])  # stored up to the refused value, as before
+        assert p.step(0.0) == 0
+        assert p.slave.seen[-1] == [1.0, 2.0, 7.0, 4.0]
+    finally:
+        p.close()
+
+
+def test_parameter_settable_only_before_initialization_and_again_after_reset(probe_fmu):
+    p = Probe(probe_fmu, "param")
+    try:
+        assert p.set([P_VR], [5.0]) == 0
+        assert p.slave.calls["set_real"] == 0
+        p.init()
+        assert p.set([P_VR], [6.0]) == 3
+        assert p.set([U_VRS[0], P_VR], [1.5, 6.0]) == 3
+        assert p.errors() == ["fmi2SetReal: param: parameter 'p' cannot be changed after initialization"] * 2
+        assert p.slave.calls["set_real"] == 2
+        assert p.get([P_VR, U_VRS[0]]) == (0, [5.0, 1.5])
+        assert p.set([P_VR], [float("nan")]) == 3  # finiteness is checked first, as before
+        assert p.errors()[-1] == "fmi2SetReal: param: parameter 'p' = nan is not finite (NaN or infinite); refused"
+        # fmi2Reset: a new slave object, whose buffers the wrapper uses from then on
+        old = p.slave
+        assert p.f["fmi2Reset"](p.c) == 0
+        new = p.cls.instances[-1]
+        assert new is not old
+        assert p.get([P_VR, U_VRS[0]]) == (0, [2.0, 0.0])
+        assert p.set([P_VR, U_VRS[0]], [8.0, 9.0]) == 0
+        assert new.value("p") == 8.0 and new.read([U_VRS[0]]).tolist() == [9.0]
+        assert old.value("p") == 5.0, "the old object's buffer must not be written any more"
+        assert new.calls == {"set_real": 0, "get_real": 0}
+        p.init()
+        assert p.get(Y_VRS)[1][:2] == [8.0, 3.0]
+    finally:
+        p.close()
+
+
+def test_outputs_and_bad_value_references_refused(probe_fmu):
+    p = Probe(probe_fmu, "bad")
+    try:
+        p.init()
+        assert p.set([Y_VRS[0]], [1.0]) == 3
+        assert p.errors()[-1] == "fmi2SetReal: bad: output 'y0' cannot be set (it is calculated by the FMU)"
+        assert p.get([Y_VRS[0]]) == (0, [2.0])
+        for vr in (N_VARS, 2**32 - 1):
+            n_err = len(p.errors())
+            assert p.set([U_VRS[0], vr], [1.0, 2.0]) == 3
+            assert p.get([U_VRS[0], vr])[0] == 3
+            new = [m for m in p.errors()[n_err:] if "traceback" not in m]  # IndexError: with a traceback
+            assert new == ["fmi2SetReal: list index out of range", "fmi2GetReal: list index out of range"], new
+        assert p.get([2])[0] == 3  # a String variable read as Real: refused by Python, as before
+        assert "could not convert string to float: 'abc'" in p.errors()[-1]
+        assert p.step(0.0) == 0  # the instance stays usable
+        assert all(s_ != 4 for s_, _, _ in p.rec.records)
+    finally:
+        p.close()
+
+
+
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")  # overflow and inf * 0, on purpose
+def test_array_slave_python_side(probe_fmu):
+    """Checks of the Python side alone: the step guard (every input position, NaN and
+    both infinities, no false alarm on huge values), pythonfmu's getter/setter lambdas,
+    model-side read/write/value/_values types."""
+    from fmus.common.fmu_base import FLAG_REAL, FLAG_SETTABLE, SlaveError
+
+    p = Probe(probe_fmu, "py")  # loads the module; the slave is then built directly
+    try:
+        s = p.cls(instance_name="direct", resources=str(probe_fmu.unzipped / "resources"))
+    finally:
+        p.close()
+    s.enter_initialization_mode()
+    s.exit_initialization_mode()
+    assert (s._flags[U_VRS] & (FLAG_REAL | FLAG_SETTABLE)).tolist() == [3] * 4
+    assert (s._flags[[P_VR, K_VR, *Y_VRS]] & FLAG_SETTABLE).tolist() == [0] * 5
+    assert type(s._values[U_VRS[1]]) is float and s._values[U_VRS[1]] == 0.5
+    r = s.read(U_VRS)
+    r[:] = 99.0  # a copy: the slave's values are unchanged
+    assert s.read(U_VRS).tolist() == [0.0, 0.5, 1.0, 1.5]
+    big = [1e308, 1e308, -1e308, 1e308]
+    s.set_real(U_VRS, big)
+    assert s.do_step(0.0, H) and s.seen[-1] == big  # no false alarm (a sum would overflow)
+    for pos in range(4):
+        for bad in (float("nan"), float("inf"), float("-inf")):
+            s._real[U_VRS] = 1.0
+            s._real[U_VRS[pos]] = bad  # bypassing every set path
+            n_seen = len(s.seen)
+            with pytest.raises(SlaveError, match=rf"input 'u{pos}' = {bad!r} is not finite; refused"):
+                s.do_step(0.0, H)
+            assert len(s.seen) == n_seen, "a non-finite input must never reach the model"
+    s._real[U_VRS] = 1.0
+    # pythonfmu's own path: the registered getter/setter lambdas
+    var = s.vars[U_VRS[2]]
+    var.setter(2.5)
+    assert var.getter() == 2.5 and type(var.getter()) is float
+    with pytest.raises(SlaveError, match="not finite"):
+        var.setter(float("nan"))
+    with pytest.raises(SlaveError, match="cannot be changed after initialization"):
+        s.vars[P_VR].setter(1.0)
+    assert s.vars[K_VR].getter() == 3.0 and s.get_integer([K_VR]) == [3]
+    assert s.get_string([2]) == ["abc"]
+    assert s.parameter_values() == {"p": 2.0, "k": 3.0, "s": "abc"}
+    s.write(Y_VRS, (x for x in (1.0, 2.0, 3.0)))  # any iterable, as before
+    assert s.get_real(Y_VRS) == [1.0, 2.0, 3.0] and all(type(x) is float for x in s.get_real(Y_VRS))

@@ -1,9 +1,9 @@
 """The thin FMI face shared by our FMU slaves (pythonfmu, FMI 2.0 co-simulation).
 
 A slave declares its variables as :class:`Var` rows; this base registers them with
-pythonfmu in order (value reference = row index), keeps every value in one flat list
-indexed by value reference (so get/set of many variables is one indexing pass, not a
-lambda per variable), refuses NaN/inf inputs naming the input, validates parameters at
+pythonfmu in order (value reference = row index), keeps every Real value in one numpy
+array indexed by value reference (which our native FMI wrapper reads and writes directly
+for fmi2GetReal/fmi2SetReal, see :class:`ArraySlave`), refuses NaN/inf inputs naming the input, validates parameters at
 initialization through the model's own :class:`ParameterSet`, and turns every model
 error into an FMI error with a log message that names the culprit.
 
@@ -17,6 +17,7 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real, String
 from pythonfmu.enums import Fmi2Initial
 
@@ -61,12 +62,57 @@ class SlaveError(ValueError):
     fmi2Error (a ValueError: no traceback is added to the log)."""
 
 
+#: Bits of ``ArraySlave._flags`` (one byte per value reference), read by the native FMI
+#: wrapper (orchestrator/native/fmi2_python_cs.c, which has the same constants).
+FLAG_REAL = 1       # a Real variable: its value is ``_real[vr]``
+FLAG_SETTABLE = 2   # fmi2SetReal may store a finite value now without calling Python
+FLAG_INPUT = 4
+FLAG_PARAMETER = 8
+
+_REAL = "real"
+
+
+class _RealValues:
+    """``slave._values``: item access to the Real value array that returns Python floats
+    (an ``np.float64`` would show as ``np.float64(1.5)`` in a message's ``{x!r}``)."""
+
+    __slots__ = ("_a",)
+
+    def __init__(self, array: np.ndarray):
+        self._a = array
+
+    def __getitem__(self, i):
+        x = self._a[i]
+        return float(x) if isinstance(x, np.floating) else x
+
+    def __setitem__(self, i, x) -> None:
+        self._a[i] = x
+
+    def __len__(self) -> int:
+        return len(self._a)
+
+    def __array__(self, dtype=None, copy=None):
+        return self._a if dtype is None else self._a.astype(dtype)
+
+
 class ArraySlave(Fmi2Slave):
     """Base slave: flat value storage, input checks, error logging.
 
     Subclasses set ``variables`` (list of :class:`Var`) before calling
     ``super().__init__`` and implement :meth:`initialize_model` (parameters -> model,
     called on exitInitializationMode) and :meth:`step_model` (one communication step).
+
+    Storage: the values of Real variables live in ``_real``, one numpy float64 array
+    indexed by value reference (entries of other variables unused, 0.0; ``_values[vr]``
+    reads one of them as a Python float, as before the array existed); Integer and
+    String values in the list ``_objects``. ``_flags`` (uint8, one per value reference,
+    ``FLAG_*`` bits) says which variables are Real and which fmi2SetReal may store right
+    now: Real inputs always, Real parameters until initialization ends, nothing else.
+    Both arrays are allocated once and never rebound (only written in place): the native
+    FMI wrapper serves fmi2GetReal/fmi2SetReal straight from them (see
+    :meth:`_fmi2_real_buffers`) and calls Python only for anything else -- a bad value
+    reference, a non-Real variable, a value that is not finite, a variable not settable
+    now -- which then gets the checks and messages of :meth:`set_real` / :meth:`get_real`.
     """
 
     @classmethod
@@ -86,13 +132,65 @@ class ArraySlave(Fmi2Slave):
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         self.variables = type(self).declare_variables(self.build_defaults())
-        self._values: list[float] = [v.start for v in self.variables]
+        n = len(self.variables)
+        self._kind = [v.kind for v in self.variables]
+        self._causality = [v.causality for v in self.variables]
+        self._real = np.zeros(n, dtype=np.float64)   # Real values by value reference
+        self._values = _RealValues(self._real)          # the same, item access as Python floats
+        self._objects: list = [None] * n                # Integer / String values
+        self._flags = np.zeros(n, dtype=np.uint8)
+        for i, v in enumerate(self.variables):
+            if v.kind == _REAL:
+                self._real[i] = float(v.start)
+                self._flags[i] = FLAG_REAL | (FLAG_SETTABLE if v.causality in ("input", "parameter") else 0)
+            else:
+                self._objects[i] = v.start
+            if v.causality == "input":
+                self._flags[i] |= FLAG_INPUT
+            elif v.causality == "parameter":
+                self._flags[i] |= FLAG_PARAMETER
         self._index = {v.name: i for i, v in enumerate(self.variables)}
         self._input_vr = {i for i, v in enumerate(self.variables) if v.causality == "input"}
         self._param_vr = {i for i, v in enumerate(self.variables) if v.causality == "parameter"}
-        self._initialized = False
+        # the Real inputs, checked together at every step (see do_step)
+        self._real_input_idx = np.array(sorted(i for i in self._input_vr if self._kind[i] == _REAL),
+                                        dtype=np.intp)
+        self._real_input_zeros = np.zeros(len(self._real_input_idx))
+        self._param_real_idx = np.array(sorted(i for i in self._param_vr if self._kind[i] == _REAL),
+                                        dtype=np.intp)
+        self._vr_index_cache: dict = {}
+        self.__initialized = False
         for i, v in enumerate(self.variables):
             self._register(i, v)
+
+    @property
+    def _initialized(self) -> bool:
+        return self.__initialized
+
+    @_initialized.setter
+    def _initialized(self, value) -> None:
+        """Initialization ended (or not): Real parameters stop (or start) being settable."""
+        self.__initialized = bool(value)
+        if self.__initialized:
+            self._flags[self._param_real_idx] &= np.uint8(0xFF ^ FLAG_SETTABLE)
+        else:
+            self._flags[self._param_real_idx] |= np.uint8(FLAG_SETTABLE)
+
+    def _fmi2_real_buffers(self):
+        """For the native FMI wrapper: ``(values, flags, values_address, flags_address, n)``.
+
+        ``values``: the float64 Real values by value reference; ``flags``: uint8 ``FLAG_*``
+        bits by value reference; both C-contiguous, ``n`` entries, owned by this object and
+        never reallocated. The wrapper keeps a reference to the returned tuple while it
+        uses the addresses, reads any entry flagged FLAG_REAL and stores a finite value
+        into an entry flagged FLAG_REAL | FLAG_SETTABLE without calling Python.
+        """
+        values, flags = self._real, self._flags
+        n = len(self.variables)
+        if not (values.dtype == np.float64 and values.flags.c_contiguous and values.shape == (n,)
+                and flags.dtype == np.uint8 and flags.flags.c_contiguous and flags.shape == (n,)):
+            raise TypeError("ArraySlave buffers have the wrong layout")
+        return (values, flags, values.__array_interface__["data"][0], flags.__array_interface__["data"][0], n)
 
     # -- registration -----------------------------------------------------------------
     def _register(self, i: int, v: Var) -> None:
@@ -111,25 +209,37 @@ class ArraySlave(Fmi2Slave):
             start = {"integer": int, "string": str}.get(v.kind, float)(v.start)
         var = cls(v.name, start=start, causality=causality, variability=variability,
                   initial=initial, description=v.description,
-                  getter=(lambda i=i: self._values[i]),
+                  getter=(lambda i=i: self._get(i)),
                   setter=(lambda x, i=i: self._store(i, x)))
         self.register_variable(var, nested=False)
 
     # -- value access (batched) -------------------------------------------------------
+    def _get(self, i: int):
+        if self._kind[i] == _REAL:
+            return float(self._real[i])
+        return self._objects[i]
+
     def _store(self, i: int, x) -> None:
-        if self.variables[i].kind == "string":
+        kind = self._kind[i]
+        if kind == "string":
             if self._initialized:
                 self._fail(f"parameter '{self.variables[i].name}' cannot be changed after initialization")
-            self._values[i] = str(x)
+            self._objects[i] = str(x)
             return
-        if i in self._input_vr or i in self._param_vr:
+        causality = self._causality[i]
+        if causality == "input" or causality == "parameter":
             xf = float(x)
             if not math.isfinite(xf):
                 v = self.variables[i]
                 self._fail(f"{v.causality} '{v.name}' = {x!r} is not finite (NaN or infinite); refused")
-            if i in self._param_vr and self._initialized:
+            if causality == "parameter" and self._initialized:
                 self._fail(f"parameter '{self.variables[i].name}' cannot be changed after initialization")
-        self._values[i] = x
+        else:
+            self._fail(f"{causality} '{self.variables[i].name}' cannot be set (it is calculated by the FMU)")
+        if kind == _REAL:
+            self._real[i] = x
+        else:
+            self._objects[i] = x
 
     def set_real(self, vrs, values):
         for vr, x in zip(vrs, values):
@@ -144,34 +254,55 @@ class ArraySlave(Fmi2Slave):
             self._store(vr, x)
 
     def get_string(self, vrs):
-        vals = self._values
-        return [str(vals[vr]) for vr in vrs]
+        get = self._get
+        return [str(get(vr)) for vr in vrs]
 
     def get_real(self, vrs):
-        vals = self._values
-        return [float(vals[vr]) for vr in vrs]
+        get = self._get
+        return [float(get(vr)) for vr in vrs]
 
     def get_integer(self, vrs):
-        vals = self._values
-        return [int(vals[vr]) for vr in vrs]
+        get = self._get
+        return [int(get(vr)) for vr in vrs]
 
     def value(self, name: str):
-        return self._values[self._index[name]]
+        return self._get(self._index[name])
 
-    def read(self, vrs) -> list:
-        """Values at the given value references (model-side access, no checks)."""
-        vals = self._values
-        return [vals[i] for i in vrs]
+    def _vr_index(self, vrs):
+        """``vrs`` as an intp index array, cached for a list used again (model-side access
+        passes the same lists every step); the cached copy is compared, so a list changed
+        in place is noticed."""
+        if type(vrs) is not list:
+            return np.asarray(vrs, dtype=np.intp)
+        hit = self._vr_index_cache.get(id(vrs))
+        if hit is not None and hit[0] == vrs:
+            return hit[1]
+        idx = np.asarray(vrs, dtype=np.intp)
+        if len(self._vr_index_cache) >= 64:
+            self._vr_index_cache.clear()
+        self._vr_index_cache[id(vrs)] = (list(vrs), idx)
+        return idx
+
+    def read(self, vrs) -> np.ndarray:
+        """Values of the Real variables at the given value references, as a new float64
+        array (model-side access, no checks)."""
+        return self._real[self._vr_index(vrs)]
 
     def write(self, vrs, values) -> None:
-        """Store model results (outputs) at the given value references."""
-        vals = self._values
-        for vr, x in zip(vrs, values):
-            vals[vr] = float(x)
+        """Store model results (Real outputs) at the given value references."""
+        idx = self._vr_index(vrs)
+        if not hasattr(values, "__len__"):
+            values = list(values)
+        if len(values) == len(idx):
+            self._real[idx] = values
+        else:  # as zip: up to the shorter of the two
+            vals = self._real
+            for vr, x in zip(vrs, values):
+                vals[vr] = float(x)
 
     def parameter_values(self) -> dict:
-        return {v.name: self._values[i] for i, v in enumerate(self.variables)
-                if v.causality == "parameter"}
+        get = self._get
+        return {v.name: get(i) for i, v in enumerate(self.variables) if v.causality == "parameter"}
 
     # -- error reporting --------------------------------------------------------------
     def _fail(self, message: str):
@@ -196,11 +327,20 @@ class ArraySlave(Fmi2Slave):
     def do_step(self, current_time: float, step_size: float) -> bool:
         if not (step_size > 0.0 and math.isfinite(step_size)):
             self._fail(f"communication step size {step_size!r} must be a positive finite number")
-        for i in self._input_vr:
-            x = self._values[i]
-            if not math.isfinite(x):
-                self._fail(f"input '{self.variables[i].name}' = {x!r} is not finite; refused")
-        self._guard(f"step at t = {current_time:.9g} s", self.step_model, current_time, step_size)
+        # Every set path refuses a non-finite input already; this guard costs one dot
+        # product: 0 * x is NaN exactly when x is NaN or infinite.
+        idx = self._real_input_idx
+        if len(idx) and not math.isfinite(self._real[idx].dot(self._real_input_zeros)):
+            for i in idx:
+                x = float(self._real[i])
+                if not math.isfinite(x):
+                    self._fail(f"input '{self.variables[i].name}' = {x!r} is not finite; refused")
+        try:  # as _guard, without formatting the message at every step
+            self.step_model(current_time, step_size)
+        except SlaveError:
+            raise
+        except (ValueError, ArithmeticError) as exc:  # model refusals carry their own message
+            raise SlaveError(f"{self.instance_name}: step at t = {current_time:.9g} s: {exc}") from exc
         return True
 
     # -- to implement -----------------------------------------------------------------

@@ -4,7 +4,9 @@
 ``Fmi2Slave`` subclass. Unlike pythonfmu's binary it maps a Python exception to
 ``fmi2Error`` (not ``fmi2Fatal``) with the message sent to the logger, keeps the
 instance usable afterwards, calls Python directly under the GIL (no worker thread) and
-does one Python call per get/set.
+does at most one Python call per get/set: for an ``ArraySlave`` (fmus/common/fmu_base.py)
+fmi2GetReal and fmi2SetReal of Real inputs/outputs/parameters are served in C from the
+slave's value array, without Python or the GIL (see README.md).
 
 :func:`compile_wrapper` compiles it with the system C compiler into a shared library that
 does NOT link libpython: the Python symbols resolve from the host process, as with

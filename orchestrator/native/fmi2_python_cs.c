@@ -3,9 +3,18 @@
  *
  * One shared library per FMU (binaries/linux64/<modelIdentifier>.so). It embeds no
  * interpreter of its own: Python symbols resolve from the host process (a Python host,
- * or a C host that preloads libpython). Every FMI call takes the GIL with
- * PyGILState_Ensure and releases it before returning, so any host thread may call;
+ * or a C host that preloads libpython). Every FMI call that runs Python takes the GIL
+ * with PyGILState_Ensure and releases it before returning, so any host thread may call;
  * there is no worker thread.
+ *
+ * Fast path: a slave that has `_fmi2_real_buffers()` (fmus/common/fmu_base.py ArraySlave)
+ * hands over, once per slave object, its float64 array of Real values and its uint8 flag
+ * array, both indexed by value reference. fmi2GetReal of Real variables, and fmi2SetReal
+ * of finite values into variables flagged settable (inputs; parameters until
+ * initialization ends), are then served from them in C, without Python and without the
+ * GIL. Any other call (a value reference out of range, a non-Real or non-settable
+ * variable, NaN/inf, an unusable instance) goes through Python as a whole, as without a
+ * fast path, so statuses and messages are the slave's own.
  *
  * Error mapping: an exception raised by the slave in any call is logged through the
  * fmi2CallbackLogger (status fmi2Error, category "logStatusError"; str(exc), plus the
@@ -35,6 +44,7 @@
 
 #include <dlfcn.h>
 #include <limits.h>
+#include <math.h>
 #include <pthread.h>
 #include <stdarg.h>
 #include <stdint.h>
@@ -70,8 +80,13 @@ static struct {
         *do_step, *terminate, *get_real, *set_real, *get_integer, *set_integer,
         *get_boolean, *set_boolean, *get_string, *set_string, *get_log_queue, *status,
         *category, *msg, *log_categories, *flush, *clear, *format_exception, *name, *mro,
-        *module;
+        *module, *real_buffers;
 } N;
+
+/* Bits of the slave's flag array (fmus/common/fmu_base.py, FLAG_*): one byte per value
+   reference. */
+#define FLAG_REAL 1u     /* a Real variable: its value is the double at that index */
+#define FLAG_SETTABLE 2u /* fmi2SetReal may store a finite value there without Python */
 
 typedef struct {
     uint32_t magic;
@@ -89,6 +104,12 @@ typedef struct {
     fmi2Real last_successful_time;
     char **strings;               /* values returned by the last fmi2GetString */
     size_t n_strings;
+    /* Fast path of fmi2GetReal / fmi2SetReal (see attach_buffers): the slave's Real value
+       and flag arrays, kept alive by buf_owner; all NULL / 0 when the slave has none. */
+    PyObject *buf_owner;          /* tuple returned by slave._fmi2_real_buffers() (strong) */
+    double *real_values;
+    const unsigned char *real_flags;
+    size_t n_buf;
 } Instance;
 
 /* ------------------------------------------------------------------------------------ */
@@ -259,6 +280,7 @@ static int init_names(void)
     INTERN(name, "__name__")
     INTERN(mro, "__mro__")
     INTERN(module, "__module__")
+    INTERN(real_buffers, "_fmi2_real_buffers")
 #undef INTERN
     N.ready = 1;
     return 0;
@@ -476,6 +498,65 @@ static void exception_text(char **msg, char **trace)
     Py_XDECREF(type);
     Py_XDECREF(value);
     Py_XDECREF(tb);
+}
+
+/* Forget the slave's value buffers (GIL held). */
+static void release_buffers(Instance *in)
+{
+    in->real_values = NULL;
+    in->real_flags = NULL;
+    in->n_buf = 0;
+    Py_CLEAR(in->buf_owner);
+}
+
+/* Ask the slave for its Real value and flag arrays (ArraySlave._fmi2_real_buffers ->
+   (values, flags, values_address, flags_address, n): float64 and uint8 arrays of n
+   entries). fmi2GetReal / fmi2SetReal then serve Real variables from them without
+   Python; a slave without the method (any other pythonfmu slave) gets the Python path
+   only. The returned tuple is kept, which keeps both arrays alive. GIL held; leaves no
+   Python error pending. */
+static void attach_buffers(Instance *in, const char *fname)
+{
+    PyObject *r;
+    void *vals, *flags;
+    Py_ssize_t n;
+    release_buffers(in);
+    if (in->slave == NULL)
+        return;
+    r = PyObject_GetAttr(in->slave, N.real_buffers);
+    if (r == NULL) { /* not an ArraySlave: no fast path */
+        PyErr_Clear();
+        return;
+    }
+    Py_DECREF(r);
+    r = PyObject_CallMethodObjArgs(in->slave, N.real_buffers, NULL);
+    if (r == NULL) {
+        char *msg = NULL, *trace = NULL;
+        exception_text(&msg, &trace);
+        emitf(in, fmi2Warning, "logStatusWarning",
+              "%s: _fmi2_real_buffers() failed (%s); fmi2GetReal/fmi2SetReal go through Python", fname,
+              msg ? msg : "?");
+        free(msg);
+        free(trace);
+        return;
+    }
+    if (!PyTuple_Check(r) || PyTuple_Size(r) != 5)
+        goto bad;
+    vals = PyLong_AsVoidPtr(PyTuple_GetItem(r, 2));
+    flags = PyLong_AsVoidPtr(PyTuple_GetItem(r, 3));
+    n = PyLong_AsSsize_t(PyTuple_GetItem(r, 4));
+    if (PyErr_Occurred() || vals == NULL || flags == NULL || n < 0)
+        goto bad;
+    in->buf_owner = r;
+    in->real_values = (double *)vals;
+    in->real_flags = (const unsigned char *)flags;
+    in->n_buf = (size_t)n;
+    return;
+bad:
+    PyErr_Clear();
+    Py_DECREF(r);
+    emitf(in, fmi2Warning, "logStatusWarning",
+          "%s: _fmi2_real_buffers() returned no usable buffers; fmi2GetReal/fmi2SetReal go through Python", fname);
 }
 
 /* A failure of the wrapper itself (memory, broken interpreter): fmi2Fatal. */
@@ -834,10 +915,12 @@ static int construct_slave(Instance *in, const char *fname)
     obj = PyObject_Call(in->cls, args, kwargs);
     if (obj == NULL)
         goto pyerr;
+    release_buffers(in);
     Py_XDECREF(in->slave);
     in->slave = obj;
     Py_CLEAR(in->log_queue);
     refresh_log_queue(in);
+    attach_buffers(in, fname);
     drain_log_queue(in);
     rc = 0;
     goto out;
@@ -994,6 +1077,7 @@ FMI2_Export fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuT
     gil = PyGILState_Ensure();
     rc = create_slave(in);
     if (rc != 0) {
+        release_buffers(in);
         Py_CLEAR(in->log_queue);
         Py_CLEAR(in->slave);
         Py_CLEAR(in->cls);
@@ -1020,6 +1104,7 @@ FMI2_Export void fmi2FreeInstance(fmi2Component c)
     gil = PyGILState_Ensure();
     if (in->slave != NULL && !in->fatal)
         drain_log_queue(in);
+    release_buffers(in);
     Py_CLEAR(in->log_queue);
     Py_CLEAR(in->slave);
     Py_CLEAR(in->cls);
@@ -1190,6 +1275,8 @@ static fmi2Status call_no_args(fmi2Component c, const char *fname, PyObject *con
     r = PyObject_CallMethodObjArgs(in->slave, *name, NULL);
     status = finish(in, fname, r);
     refresh_log_queue(in);
+    if (in->buf_owner != NULL)
+        attach_buffers(in, fname); /* in case the slave replaced its arrays (it should not) */
     END_CALL()
 }
 
@@ -1223,6 +1310,7 @@ FMI2_Export fmi2Status fmi2Reset(fmi2Component c)
     }
     /* forward what the old object still has queued, then build a fresh one */
     drain_log_queue(in);
+    release_buffers(in);
     Py_CLEAR(in->log_queue);
     Py_CLEAR(in->slave);
     free_strings(in);
@@ -1232,7 +1320,7 @@ FMI2_Export fmi2Status fmi2Reset(fmi2Component c)
 }
 
 /* ------------------------------------------------------------------------------------ */
-/* Getting and setting variable values: one Python call per FMI call                    */
+/* Getting and setting variable values: the fast path in C, else one Python call         */
 /* ------------------------------------------------------------------------------------ */
 
 #define CHECK_ARRAYS(fname)                                                                   \
@@ -1283,11 +1371,60 @@ static PyObject *get_values(Instance *in, const char *fname, PyObject *name, con
     return list;
 }
 
+/* The fast path of fmi2GetReal / fmi2SetReal: served from the slave's value and flag
+   arrays (attach_buffers) in C, without Python and without the GIL, when every value
+   reference is a Real variable in range and, to set, flagged settable now (an input, or a
+   parameter before initialization ends) with a finite value. The arrays belong to this
+   instance's slave, whose Python code runs only inside this instance's FMI calls, which
+   the host does not make concurrently (FMI 2.0). Anything else returns 0 before touching
+   anything, and the call goes through Python as a whole: the same checks, partial
+   stores, statuses and messages as without a fast path. */
+static int fast_get_real(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Real value[])
+{
+    const Instance *in = as_instance(c);
+    const double *v;
+    const unsigned char *f;
+    size_t n, i;
+    if (in == NULL || in->fatal || in->slave == NULL || in->real_values == NULL)
+        return 0;
+    v = in->real_values;
+    f = in->real_flags;
+    n = in->n_buf;
+    for (i = 0; i < nvr; i++)
+        if (vr[i] >= n || !(f[vr[i]] & FLAG_REAL))
+            return 0;
+    for (i = 0; i < nvr; i++)
+        value[i] = v[vr[i]];
+    return 1;
+}
+
+static int fast_set_real(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Real value[])
+{
+    const Instance *in = as_instance(c);
+    double *v;
+    const unsigned char *f;
+    size_t n, i;
+    if (in == NULL || in->fatal || in->slave == NULL || in->real_values == NULL)
+        return 0;
+    v = in->real_values;
+    f = in->real_flags;
+    n = in->n_buf;
+    for (i = 0; i < nvr; i++)
+        if (vr[i] >= n || (f[vr[i]] & (FLAG_REAL | FLAG_SETTABLE)) != (FLAG_REAL | FLAG_SETTABLE) ||
+            !isfinite(value[i]))
+            return 0;
+    for (i = 0; i < nvr; i++)
+        v[vr[i]] = value[i];
+    return 1;
+}
+
 FMI2_Export fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Real value[])
 {
     PyObject *seq;
     size_t i;
     CHECK_ARRAYS("fmi2GetReal")
+    if (fast_get_real(c, vr, nvr, value))
+        return fmi2OK;
     {
         BEGIN_CALL("fmi2GetReal")
         seq = get_values(in, "fmi2GetReal", N.get_real, vr, nvr, &status);
@@ -1452,6 +1589,8 @@ static PyObject *make_string(fmi2String s)
 FMI2_Export fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
                                    const fmi2Real value[])
 {
+    if (nvr > 0 && vr != NULL && value != NULL && fast_set_real(c, vr, nvr, value))
+        return fmi2OK;
     SET_VALUES("fmi2SetReal", N.set_real, PyFloat_FromDouble(value[i]))
 }
 

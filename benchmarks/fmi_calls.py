@@ -1,0 +1,130 @@
+"""Per-call cost of fmi2SetReal / fmi2DoStep / fmi2GetReal for every FMU in a folder.
+
+    .venv/bin/python benchmarks/fmi_calls.py /tmp/fmus [--n 10000] [--json]
+
+Each FMU runs in its own fresh process (so pythonfmu FMUs do not share one process's
+numba/JIT warm-up and a crash names its FMU). Per FMU: instantiate with FMPy's
+``FMU2Slave``, initialize with the default parameters, then time ``n`` calls of each
+function with prebuilt ctypes arrays, as ``orchestrator.master._Instance`` does:
+
+* ``set``: fmi2SetReal of all Real inputs (their start values) -- through FMPy's wrapped
+  method (``fmu.fmi2SetReal``, status checked, what the master calls) and through the raw
+  ctypes function (``fmu._functions["fmi2SetReal"]``);
+* ``get``: fmi2GetReal of all Real outputs, both ways;
+* ``step``: fmi2DoStep(t, 1e-4) (the model's own work included), FMPy's wrapped method.
+
+Best of 3 rounds, microseconds per call. Prints one line per FMU (``--json``: one JSON
+object per FMU on lines starting ``RESULT``).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+CHILD = r'''
+import ctypes, json, sys, time
+from fmpy import extract, read_model_description
+from fmpy.fmi2 import FMU2Slave
+
+path, n, unzip = sys.argv[1], int(sys.argv[2]), sys.argv[3]
+md = read_model_description(path)
+reals = [v for v in md.modelVariables if v.type == "Real"]
+ins = [v for v in reals if v.causality == "input"]
+outs = [v for v in reals if v.causality == "output"]
+fmu = FMU2Slave(guid=md.guid, unzipDirectory=str(extract(path, unzip)),
+                modelIdentifier=md.coSimulation.modelIdentifier, instanceName="bench")
+fmu.instantiate(visible=False, loggingOn=False)
+fmu.setupExperiment(None, 0.0, None)
+fmu.enterInitializationMode()
+fmu.exitInitializationMode()
+ivr = (ctypes.c_uint * max(len(ins), 1))(*[v.valueReference for v in ins])
+iv = (ctypes.c_double * max(len(ins), 1))(*[float(v.start or 0.0) for v in ins])
+ovr = (ctypes.c_uint * max(len(outs), 1))(*[v.valueReference for v in outs])
+ov = (ctypes.c_double * max(len(outs), 1))()
+ni, no, c = len(ins), len(outs), fmu.component
+raw_set, raw_get = fmu._functions["fmi2SetReal"], fmu._functions["fmi2GetReal"]
+
+def best(fn, rounds=3):
+    b = float("inf")
+    for _ in range(rounds):
+        t0 = time.perf_counter()
+        fn()
+        b = min(b, (time.perf_counter() - t0) / n * 1e6)
+    return b
+
+def set_fmpy():
+    f = fmu.fmi2SetReal
+    for _ in range(n):
+        f(c, ivr, ni, iv)
+
+def set_raw():
+    for _ in range(n):
+        raw_set(c, ivr, ni, iv)
+
+def get_fmpy():
+    f = fmu.fmi2GetReal
+    for _ in range(n):
+        f(c, ovr, no, ov)
+
+def get_raw():
+    for _ in range(n):
+        raw_get(c, ovr, no, ov)
+
+clock = [0.0]
+def step():
+    f, t, h = fmu.fmi2DoStep, clock[0], 1e-4
+    for _ in range(n):
+        f(c, t, h, 1)
+        t += h
+    clock[0] = t
+
+step()  # warm-up (JIT caches, first-step work)
+res = {"fmu": path, "n_in": ni, "n_out": no,
+       "set_fmpy": best(set_fmpy), "set_raw": best(set_raw),
+       "get_fmpy": best(get_fmpy), "get_raw": best(get_raw), "step": best(step)}
+fmu.terminate()
+fmu.freeInstance()
+print("RESULT " + json.dumps(res))
+'''
+
+
+def measure(fmu: Path, n: int, workdir: Path) -> dict:
+    proc = subprocess.run([sys.executable, "-c", CHILD, str(fmu), str(n), str(workdir / fmu.stem)],
+                          capture_output=True, text=True, timeout=1800)
+    lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT ")]
+    if proc.returncode != 0 or not lines:
+        raise RuntimeError(f"{fmu.name}: benchmark process failed ({proc.returncode}):\n"
+                           f"{proc.stdout[-2000:]}{proc.stderr[-3000:]}")
+    return json.loads(lines[-1][len("RESULT "):])
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("folder", type=Path, help="folder with the built FMUs (*.fmu)")
+    ap.add_argument("--n", type=int, default=10000, help="calls per measurement (default 10000)")
+    ap.add_argument("--json", action="store_true", help="print RESULT {json} lines")
+    args = ap.parse_args(argv)
+    fmus = sorted(args.folder.glob("*.fmu"))
+    if not fmus:
+        ap.error(f"no *.fmu in {args.folder}")
+    if not args.json:
+        print(f"us per call, best of 3 x {args.n} (FMPy method / raw ctypes function)")
+        print(f"{'FMU':<10} {'in':>3} {'out':>3}  {'fmi2SetReal':>15}  {'fmi2GetReal':>15}  {'fmi2DoStep':>10}")
+    with tempfile.TemporaryDirectory(prefix="fmi_calls_") as tmp:
+        for fmu in fmus:
+            r = measure(fmu, args.n, Path(tmp))
+            if args.json:
+                print("RESULT " + json.dumps(r))
+            else:
+                print(f"{fmu.stem:<10} {r['n_in']:>3} {r['n_out']:>3}  "
+                      f"{r['set_fmpy']:>6.2f} / {r['set_raw']:>5.2f}  "
+                      f"{r['get_fmpy']:>6.2f} / {r['get_raw']:>5.2f}  {r['step']:>10.2f}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
