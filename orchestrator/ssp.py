@@ -42,6 +42,10 @@ for _p, _u in NS.items():
     ET.register_namespace(_p, _u)
 
 ANNOTATION_TYPE = "org.metro-cosim.master"
+#: ``name`` of the ssv:ParameterSet in every .ssv we write: ecos applies only the sets of
+#: the name it is given (``ecos simulate --parameterSet parameters``,
+#: ``EcosSimulation.init(parameter_set="parameters")``), so all of them share one name
+PARAMETER_SET_NAME = "parameters"
 SSD_NAME = "SystemStructure.ssd"
 FMU_MIME = "application/x-fmu-sharedlibrary"
 
@@ -204,7 +208,7 @@ def write_ssp(system: System, path: str | Path, model_descriptions: dict | None 
             arc = f"resources/{c.name}.ssv"
             ssv_sources[c.name] = arc
             variables = {v.name: v for v in model_descriptions[c.name].modelVariables}
-            ssvs.append((arc, _ssv(c.name, values, variables)))
+            ssvs.append((arc, _ssv(PARAMETER_SET_NAME, values, variables)))
     ssd = system_to_ssd(system, sources, model_descriptions, ssv_sources)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")

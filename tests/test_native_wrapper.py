@@ -975,3 +975,38 @@ def test_array_slave_python_side(probe_fmu):
     assert s.parameter_values() == {"p": 2.0, "k": 3.0, "s": "abc"}
     s.write(Y_VRS, (x for x in (1.0, 2.0, 3.0)))  # any iterable, as before
     assert s.get_real(Y_VRS) == [1.0, 2.0, 3.0] and all(type(x) is float for x in s.get_real(Y_VRS))
+
+
+def test_outputs_in_initialization_mode_follow_the_settings(probe_fmu):
+    """FMI 2.0 initialization mode (what libcosim and ecos use): fmi2GetReal of an output
+    returns the value computed from the parameters and inputs set so far, through Python
+    (not the fast path's placeholder); the model is re-initialised only when a setting
+    changed, and fmi2ExitInitializationMode does not initialise it again for nothing."""
+    p = Probe(probe_fmu, "initmode")
+    try:
+        slave = p.slave
+        calls = []
+        original = slave.initialize_model
+
+        def counting():
+            calls.append(slave.value("p"))
+            original()
+
+        slave.initialize_model = counting
+        p.fmu.setupExperiment(startTime=0.0)
+        p.fmu.enterInitializationMode()
+        assert p.get(Y_VRS) == (0, [2.0, 3.0, 0.0]) and calls == [2.0]
+        assert p.get(Y_VRS) == (0, [2.0, 3.0, 0.0]) and calls == [2.0]   # nothing changed
+        assert p.set([P_VR], [5.0]) == 0                                   # fast path set
+        assert p.get(Y_VRS) == (0, [5.0, 3.0, 0.0]) and calls == [2.0, 5.0]
+        assert p.set(U_VRS, [1.0, 1.0, 1.0, 1.0]) == 0                     # an input changes too
+        assert p.get([Y_VRS[0]]) == (0, [5.0]) and calls == [2.0, 5.0, 5.0]
+        p.fmu.exitInitializationMode()
+        assert calls == [2.0, 5.0, 5.0]                                    # already current
+        assert p.get(Y_VRS) == (0, [5.0, 3.0, 0.0])
+        before = slave.calls["get_real"]
+        p.get(Y_VRS)
+        assert slave.calls["get_real"] == before                           # fast path again
+        assert not p.errors()
+    finally:
+        p.close()

@@ -97,8 +97,10 @@ def test_ssp_command_writes_the_consistent_default_system(fmu_dir, tmp_path, cap
     from fmus.vehicle.model import VehicleModel
 
     w = VehicleModel().total_mass() * 9.81 / 8
-    for k in range(1, 5):
-        assert track.parameters[f"wheel{k}.static_load"] == pytest.approx(w, rel=2e-3)
+    loads = [track.parameters[f"wheel{k}.static_load"] for k in range(1, 5)]
+    assert sum(loads) == pytest.approx(4 * w, rel=1e-6)   # the weight, whatever the torque does
+    for load in loads:   # the standstill torque's reaction shifts load between wheels (~0.2 %)
+        assert load == pytest.approx(w, rel=3e-3)
     assert track.start_values["wheel1.x"] == pytest.approx(40.0, abs=1e-3)
     veh = s.component("vehicle").start_values
     assert 3e-4 < veh["wheel1.rail_z"] < 7e-4                # the preloaded rail under wheel 1

@@ -2,6 +2,10 @@
 libcosimpy (libcosim) and ecospy (ecos, in-process, out of process in ``proxyfmu`` and
 from its ``ecos`` command line, both non-Python hosts).
 
+Two systems: the vehicle FMU alone (below, bit-identical), and the default system's SSP
+as ``metro-cosim ssp`` writes it (vehicle, track, traction; the second half of this
+module, compared with our master's Jacobi run: see the comment there).
+
 A tiny SSP 1.0 file (SystemStructure.ssd at the root, the vehicle FMU alone as component
 ``vehicle`` from ``resources/vehicle.fmu``, parameter values in ``resources/vehicle.ssv``
 bound to the component) runs 0.05 s at 1e-4 s in each master; ``wheel1.contact_force``
@@ -367,3 +371,322 @@ def test_track_fmu_alone_settles_to_the_static_deflection(built_fmus):
 def test_track_fmu_alone_settles_to_the_static_deflection_at_1e_4_s(built_fmus):
     res = _example("--fmus", str(built_fmus), "--only", "track", "--track-step", "1e-4")["track"]
     assert res["worst_deflection_ratio_error"] <= 0.01, res
+
+
+# =========================================================================================
+# The default system's SSP (vehicle, track, traction) in every master
+#
+# ``metro-cosim ssp`` writes the file; it runs 0.1 s at 1e-4 s (1000 exchanges, from
+# standstill under full traction command) in our master (Jacobi, extrapolation 0), in
+# libcosimpy, in ecospy (in-process) and in FMPy; the signals below are compared after each
+# exchange. All four are Jacobi masters: each step starts from the outputs of the previous
+# exchange. What differs is the initialization (measured, see docs/interoperability.md):
+# - ours initialises the track first with the preload it probes (static wheel loads and
+#   wheel positions of the vehicle), then the vehicle on the track's outputs, then the
+#   traction, and passes nothing in initialization mode;
+# - libcosim and ecos set the .ssv values, then exchange over every connection in
+#   initialization mode (fixed-point iterations) before fmi2ExitInitializationMode: they
+#   need FMUs whose outputs are computed in initialization mode, and with the file's
+#   values (a fixed point, our master's start) they stay where ours starts;
+# - FMPy's simulate_ssp gives every connector the value 0.0 before the first step and
+#   passes no output of the initialization: the track's first step sees the wheels at
+#   x = 0 and refuses. FMPy's own SSP functions with the connectors started from the
+#   outputs after initialization (one loop, ``fmpy_parts``) run the file.
+# Our master re-derives the preload from the file's values by its probing, which lands
+# within 1e-12 of them (rail deflection 2e-13 m of 4.7e-4 m): that is the whole difference
+# at t = 0 (4e-10 of rail_z), and it stays at that level (1e-9 of each signal's range over
+# 0.1 s). libcosim and ecos differ from each other by libcosim's nanosecond step sizes
+# (1e-12). The tests hold ours to 1e-8, libcosim to ecos to 1e-11.
+
+FULL_N = 1000                      # 0.1 s at 1e-4 s
+FULL_SIGNALS = ([("vehicle", f"wheel{k}.contact_force") for k in range(1, 5)]
+                + [("vehicle", f"gear{k}.dte") for k in range(1, 5)]
+                + [("vehicle", "vehicle.speed")]
+                + [("track", f"wheel{k}.rail_z") for k in range(1, 5)]
+                + [("traction", f"motor{k}.torque") for k in range(1, 5)])
+FULL_TOL = 1e-8                    # ours against a third-party master (measured 1e-9)
+FULL_TOL_THIRD = 1e-11             # libcosim against ecos (measured 6e-13)
+
+# Prints "RESULT {json}": the signals after each exchange (rows t(1)..t(N)) and, where the
+# master exposes them, after initialization ("init").
+_SYSTEM_CHILD = r'''
+import json, sys, time
+import numpy as np
+a = json.loads(sys.argv[1])
+H, N, SIG, SSP = a["h"], a["n"], a["signals"], a["ssp"]
+res, rows = {}, []
+
+
+def fmpy_parameter_set():
+    from fmpy.ssp.ssd import Parameter, ParameterSet, read_ssd
+    ssd = read_ssd(SSP)
+    return ParameterSet(parameters=[Parameter(name=f"{c.name}.{p.name}", type=p.type, value=p.value)
+                                    for c in ssd.system.elements for b in c.parameterBindings
+                                    for ps in b.parameterValues for p in ps.parameters])
+
+
+t0 = time.perf_counter()
+if a["master"] == "ours":
+    from orchestrator.master import Master
+    from orchestrator.ssp import read_ssp
+    m = Master(read_ssp(SSP).copy(algorithm="jacobi", extrapolation=0, macro_step=H, stop_time=N * H))
+    m.initialize()
+    res["init"] = [m.instances[c].output(v) for c, v in SIG]
+    for n in range(N):
+        m.step()
+        rows.append([m.instances[c].output(v) for c, v in SIG])
+    m.close()
+elif a["master"] == "fmpy_ssp":
+    from fmpy.ssp.simulation import simulate_ssp
+    try:
+        r = simulate_ssp(SSP, stop_time=N * H, step_size=H, parameter_set=fmpy_parameter_set())
+        rows = np.column_stack([r[f"{c}.{v}"] for c, v in SIG]).tolist()
+    except Exception as exc:
+        res["error"] = f"{type(exc).__name__}: {exc}"
+elif a["master"] == "fmpy_parts":
+    # simulate_ssp's own steps, with the connectors started from the outputs after
+    # initialization instead of 0.0
+    from fmpy import extract
+    from fmpy.ssp.ssd import find_components, get_connections, read_ssd
+    from fmpy.ssp.simulation import add_path, do_step, free_fmu, get_value, instantiate_fmu
+    ssd = read_ssd(SSP)
+    add_path(ssd.system)
+    comps = find_components(ssd.system)
+    connections = get_connections(ssd.system)
+    unzipdir = extract(SSP)
+    pset = fmpy_parameter_set()
+    for c in comps:
+        instantiate_fmu(c, unzipdir, 0.0, N * H, pset)
+    for c in comps:
+        for con in c.connectors:
+            if con.kind == "output":
+                con.value = get_value(c, con.name)
+    for start, end in connections:
+        end.value = start.value
+    by_name = {c.name: c for c in comps}
+    res["init"] = [get_value(by_name[c], v) for c, v in SIG]
+    t = 0.0
+    for n in range(N):
+        for c in comps:
+            do_step(c, t, H)
+        for start, end in connections:
+            end.value = start.value
+        rows.append([get_value(by_name[c], v) for c, v in SIG])
+        t += H
+    for c in comps:
+        free_fmu(c)
+elif a["master"] == "libcosim":
+    from libcosimpy.CosimExecution import CosimExecution
+    from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
+    from libcosimpy.CosimObserver import CosimObserver
+    log_output_level(CosimLogLevel.WARNING)
+    ex = CosimExecution.from_ssp_file(SSP, step_size=round(H * 1e9))
+    obs = CosimObserver.create_last_value()
+    ex.add_observer(obs)
+    idx = {c: ex.slave_index_from_instance_name(c) for c, _ in SIG}
+    vrs = {c: {x.name.decode(): x.reference for x in ex.slave_variables(i)} for c, i in idx.items()}
+    for n in range(N):
+        assert ex.step(1), ex.status()
+        rows.append([obs.last_real_values(idx[c], [vrs[c][v]])[0] for c, v in SIG])
+elif a["master"] == "ecos":
+    from ecospy import EcosSimulation
+    sim = EcosSimulation(step_size=H, ssp_path=SSP)
+    assert sim.init(parameter_set="parameters")
+    res["init"] = [sim.get_real(f"{c}::{v}") for c, v in SIG]
+    for n in range(N):
+        sim.step(1)
+        rows.append([sim.get_real(f"{c}::{v}") for c, v in SIG])
+    sim.terminate()
+    sim.free()
+res["elapsed"] = time.perf_counter() - t0
+res["rows"] = rows
+print("RESULT " + json.dumps(res))
+'''
+
+
+def run_system_master(master: str, ssp: Path, n: int = FULL_N, timeout: float = 180) -> dict:
+    """One master on the SSP file ``ssp`` in a child process (in the file's folder)."""
+    args = {"master": master, "ssp": str(ssp), "h": H, "n": n, "signals": [list(s) for s in FULL_SIGNALS]}
+    out = subprocess.run([sys.executable, "-c", _SYSTEM_CHILD, json.dumps(args)], capture_output=True,
+                         text=True, timeout=timeout, cwd=ssp.parent)
+    lines = [ln for ln in out.stdout.splitlines() if ln.startswith("RESULT ")]
+    if not lines and "libtbb.so.12" in out.stderr:
+        pytest.fail("ecospy cannot load its library: Debian's libtbb12 is missing (apt-get install -y libtbb12)")
+    if not lines and "ModuleNotFoundError" in out.stderr:
+        pytest.fail(f"{master}: its Python package is missing ({out.stderr.strip().splitlines()[-1]}): "
+                    "pip install libcosimpy ecospy (ecospy also needs `apt-get install -y libtbb12`)")
+    assert lines, f"{master} failed on the default SSP (exit {out.returncode}):\n{out.stdout[-3000:]}\n" \
+                  f"{out.stderr[-3000:]}"
+    res = json.loads(lines[-1][len("RESULT "):])
+    res["rows"] = np.array(res["rows"], dtype=float)
+    res["log"] = out.stdout + out.stderr   # what the FMUs logged (FMPy prints it to stdout)
+    return res
+
+
+def per_signal(a: np.ndarray, b: np.ndarray) -> dict:
+    """max |a - b| over the run per signal, relative to the signal's largest |b|."""
+    assert a.shape == b.shape, (a.shape, b.shape)
+    rel = np.max(np.abs(a - b), axis=0) / np.max(np.abs(b), axis=0)
+    return {f"{c}.{v}": float(r) for (c, v), r in zip(FULL_SIGNALS, rel)}
+
+
+def _col(c: str, v: str) -> int:
+    return FULL_SIGNALS.index((c, v))
+
+
+@pytest.fixture(scope="module")
+def default_ssp(built_fmus, tmp_path_factory):
+    """The default system's SSP as ``metro-cosim ssp`` writes it."""
+    from orchestrator import cli
+
+    path = tmp_path_factory.mktemp("default_ssp") / "metro_traction.ssp"
+    assert cli.main(["ssp", "--out", str(path), "--fmu-dir", str(built_fmus)]) == 0
+    return path
+
+
+@pytest.fixture(scope="module")
+def ssv_values(default_ssp):
+    """{component: {name: (type, value)}} and the ParameterSet names, read from the .ssv files."""
+    import xml.etree.ElementTree as ET
+
+    ns = {"ssv": "http://ssp-standard.org/SSP1/SystemStructureParameterValues"}
+    values, names = {}, set()
+    with zipfile.ZipFile(default_ssp) as z:
+        for comp in ("vehicle", "track", "traction"):
+            root = ET.fromstring(z.read(f"resources/{comp}.ssv"))
+            names.add(root.get("name"))
+            values[comp] = {}
+            for p in root.findall("ssv:Parameters/ssv:Parameter", ns):
+                child = next(iter(p))
+                values[comp][p.get("name")] = (child.tag.split("}")[-1], float(child.get("value")))
+    return values, names
+
+
+class _Runs(dict):
+    """master -> its run of the default SSP, made on first use and shared by the module's
+    tests (2-3 s each); a master that fails fails only the tests that use it."""
+
+    def __init__(self, ssp: Path):
+        super().__init__()
+        self.ssp = ssp
+
+    def __missing__(self, master: str) -> dict:
+        if master == "ecos":
+            _ecos_dir()
+        self[master] = run_system_master(master, self.ssp)
+        return self[master]
+
+
+@pytest.fixture(scope="module")
+def full_runs(default_ssp):
+    return _Runs(default_ssp)
+
+
+def test_default_ssp_carries_what_a_jacobi_master_needs(default_ssp, ssv_values, built_fmus):
+    """Every value a master that only reads the .ssv files needs for our master's start."""
+    from fmpy.ssp.ssd import read_ssd
+
+    values, names = ssv_values
+    assert names == {"parameters"}           # one set name: ecos applies a set by name
+    assert values["vehicle"]["coupling.reset_local_model"] == ("Integer", 0.0)   # Jacobi
+    track, vehicle = values["track"], values["vehicle"]
+    for k in range(1, 5):
+        # the preload is the force the track is loaded with at the first exchange
+        assert track[f"wheel{k}.static_load"] == track[f"wheel{k}.contact_force"]
+        assert 6.5e4 < track[f"wheel{k}.static_load"][1] < 7.5e4
+        assert 3e-4 < vehicle[f"wheel{k}.rail_z"][1] < 7e-4
+        assert vehicle[f"wheel{k}.rail_mass"][1] > 0
+        # the standstill torque of the traction characteristic (the traction's first output)
+        assert vehicle[f"motor{k}.torque"][1] == pytest.approx(6500 * 0.42 / (4 * 5.35 * 0.975), rel=1e-9)
+    # every connected input has a start value in the file (FMPy and the others start there)
+    ssd = read_ssd(str(default_ssp))
+    for c in ssd.system.connections:
+        assert c.endConnector in values[c.endElement], f"{c.endElement}.{c.endConnector} has no start value"
+
+
+def test_fmpy_simulate_ssp_feeds_zeros_into_the_first_step(default_ssp):
+    """FMPy 0.3.32's simulate_ssp starts every connector at 0.0 and passes no output of the
+    initialization: the track's first step gets the wheels at x = 0 and refuses (fmi2Error).
+    If this fails, FMPy changed: compare simulate_ssp itself with our run."""
+    res = run_system_master("fmpy_ssp", default_ssp, n=2)
+    assert "error" in res, "simulate_ssp ran the default SSP: compare it with our Jacobi run"
+    assert "fmi2DoStep failed" in res["error"]
+    assert "step at t = 0 s" in res["log"] and "wheel 1 at x = 0 m" in res["log"], res["log"][-2000:]
+
+
+def test_our_jacobi_start_from_the_ssp_is_consistent(full_runs):
+    """No drop: the preloaded track and the vehicle start in equilibrium with each other."""
+    ours = full_runs["ours"]
+    rows, init = ours["rows"], np.array(ours["init"])
+    f = [_col("vehicle", f"wheel{k}.contact_force") for k in range(1, 5)]
+    z = [_col("track", f"wheel{k}.rail_z") for k in range(1, 5)]
+    # first 1 ms: the forces move by a few newtons (measured 4 N: the torque taking up), the
+    # rail by nanometres (measured 1.8e-9 m of its 4.7e-4 m static deflection; with the
+    # preload computed without the standstill torque, 37 N off, it moved 6.5e-9 m in the
+    # first step alone)
+    assert np.max(np.abs(rows[:10, f] - init[f])) < 20.0
+    assert np.max(np.abs(rows[:10, z] - init[z])) < 1e-8
+    # and it runs: the car moves off, the torque rises along the characteristic
+    assert rows[-1, _col("vehicle", "vehicle.speed")] > 0.01
+    assert rows[-1, _col("traction", "motor1.torque")] > 1.1 * init[_col("traction", "motor1.torque")]
+    assert np.all(rows[:, z] > 3e-4)
+
+
+@pytest.mark.parametrize("master", ["fmpy_parts", "libcosim", "ecos"])
+def test_third_party_master_runs_the_default_ssp_like_our_jacobi_run(full_runs, master):
+    ours, other = full_runs["ours"]["rows"], full_runs[master]["rows"]
+    assert other.shape == (FULL_N, len(FULL_SIGNALS))
+    # the FMUs really ran (ecos writes zeros and goes on when an FMU fails)
+    assert np.all(other[:, _col("track", "wheel1.rail_z")] > 3e-4), f"{master}: the track did not run"
+    assert other[-1, _col("vehicle", "vehicle.speed")] > 0.01
+    err = per_signal(other, ours)
+    worst = max(err, key=err.get)
+    print(f"{master}: worst {worst} {err[worst]:.1e}, run {full_runs[master]['elapsed']:.1f} s")
+    assert err[worst] <= FULL_TOL, err
+    if "init" in full_runs[master]:   # the start: the same state within the probing's rounding
+        init_err = np.abs(np.array(full_runs[master]["init"]) - full_runs["ours"]["init"]) / np.max(np.abs(ours), axis=0)
+        assert np.max(init_err) <= 1e-9, init_err
+
+
+def test_libcosim_and_ecos_run_the_default_ssp_alike(full_runs):
+    """Both exchange in initialization mode and then step Jacobi from the same file: they
+    differ only by libcosim's steps in whole nanoseconds."""
+    err = per_signal(full_runs["libcosim"]["rows"], full_runs["ecos"]["rows"])
+    assert max(err.values()) <= FULL_TOL_THIRD, err
+
+
+def test_fmus_compute_their_outputs_in_initialization_mode(default_ssp, ssv_values, built_fmus):
+    """What libcosim and ecos rely on: in initialization mode, after the .ssv values are
+    set, fmi2GetReal of an output returns the value computed from them (and after
+    fmi2ExitInitializationMode the same), not the output's placeholder 0."""
+    code = r'''
+import json, sys
+from fmpy import extract, read_model_description
+from fmpy.fmi2 import FMU2Slave
+fmu, values = sys.argv[1], json.loads(sys.argv[2])
+md = read_model_description(fmu)
+vr = {v.name: v.valueReference for v in md.modelVariables}
+s = FMU2Slave(guid=md.guid, unzipDirectory=extract(fmu), modelIdentifier=md.coSimulation.modelIdentifier,
+              instanceName="probe")
+s.instantiate()
+s.setupExperiment(startTime=0.0)
+for name, (kind, value) in values.items():
+    (s.setInteger if kind == "Integer" else s.setReal)([vr[name]], [int(value) if kind == "Integer" else value])
+s.enterInitializationMode()
+out = [n for n in sys.argv[3].split(",")]
+during = s.getReal([vr[n] for n in out])
+s.exitInitializationMode()
+after = s.getReal([vr[n] for n in out])
+print("RESULT " + json.dumps({"during": during, "after": after}))
+'''
+    values, _ = ssv_values
+    probes = {"vehicle": "wheel1.contact_force,wheel1.x", "track": "wheel1.rail_z,wheel1.rail_mass",
+              "traction": "motor1.torque"}
+    for comp, outs in probes.items():
+        out = subprocess.run([sys.executable, "-c", code, str(built_fmus / f"{comp}.fmu"), json.dumps(values[comp]),
+                              outs], capture_output=True, text=True, timeout=120)
+        lines = [ln for ln in out.stdout.splitlines() if ln.startswith("RESULT ")]
+        assert lines, out.stderr[-2000:]
+        r = json.loads(lines[-1][len("RESULT "):])
+        assert all(x != 0.0 for x in r["after"]), (comp, r)
+        assert r["during"] == r["after"], f"{comp}: outputs in initialization mode {r['during']} != {r['after']}"

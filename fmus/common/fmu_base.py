@@ -68,6 +68,7 @@ FLAG_REAL = 1       # a Real variable: its value is ``_real[vr]``
 FLAG_SETTABLE = 2   # fmi2SetReal may store a finite value now without calling Python
 FLAG_INPUT = 4
 FLAG_PARAMETER = 8
+FLAG_PYTHON_GET = 16  # fmi2GetReal must ask Python (outputs in initialization mode)
 
 _REAL = "real"
 
@@ -159,6 +160,13 @@ class ArraySlave(Fmi2Slave):
         self._param_real_idx = np.array(sorted(i for i in self._param_vr if self._kind[i] == _REAL),
                                         dtype=np.intp)
         self._vr_index_cache: dict = {}
+        self._output_real_idx = np.array([i for i, v in enumerate(self.variables)
+                                          if v.causality == "output" and v.kind == _REAL], dtype=np.intp)
+        self._setting_real_idx = np.array([i for i, v in enumerate(self.variables)
+                                           if v.causality in ("input", "parameter") and v.kind == _REAL],
+                                          dtype=np.intp)
+        self._in_init_mode = False
+        self._init_inputs = None   # inputs and parameters the model was last initialised with
         self.__initialized = False
         for i, v in enumerate(self.variables):
             self._register(i, v)
@@ -258,6 +266,8 @@ class ArraySlave(Fmi2Slave):
         return [str(get(vr)) for vr in vrs]
 
     def get_real(self, vrs):
+        if self._in_init_mode:
+            self._outputs_for_current_inputs()
         get = self._get
         return [float(get(vr)) for vr in vrs]
 
@@ -320,8 +330,34 @@ class ArraySlave(Fmi2Slave):
             raise SlaveError(f"{self.instance_name}: {what}: {exc}") from exc
 
     # -- FMI callbacks ----------------------------------------------------------------
+    def _settings(self):
+        """What the model's initialization depends on: the Real inputs and parameters and
+        the Integer/String values."""
+        return self._real[self._setting_real_idx].tobytes(), tuple(self._objects)
+
+    def _outputs_for_current_inputs(self) -> None:
+        """Initialization mode: outputs are those of the model initialised with the current
+        inputs and parameters (FMI 2.0: masters such as libcosim and ecos read outputs and
+        pass them on before fmi2ExitInitializationMode). Re-initialised only if a setting
+        changed since the last time."""
+        now = self._settings()
+        if now != self._init_inputs:
+            self._guard("initialization", self.initialize_model)
+            self._init_inputs = now
+
+    def enter_initialization_mode(self):
+        self._in_init_mode = True
+        self._init_inputs = None
+        # the native wrapper's fast fmi2GetReal must not return outputs not computed yet
+        self._flags[self._output_real_idx] |= np.uint8(FLAG_PYTHON_GET)
+
     def exit_initialization_mode(self):
-        self._guard("initialization", self.initialize_model)
+        if self._in_init_mode:
+            self._outputs_for_current_inputs()
+        else:   # a host that skips fmi2EnterInitializationMode
+            self._guard("initialization", self.initialize_model)
+        self._in_init_mode = False
+        self._flags[self._output_real_idx] &= np.uint8(0xFF ^ FLAG_PYTHON_GET)
         self._initialized = True
 
     def do_step(self, current_time: float, step_size: float) -> bool:

@@ -87,6 +87,7 @@ static struct {
    reference. */
 #define FLAG_REAL 1u     /* a Real variable: its value is the double at that index */
 #define FLAG_SETTABLE 2u /* fmi2SetReal may store a finite value there without Python */
+#define FLAG_PYTHON_GET 16u /* fmi2GetReal asks Python (outputs in initialization mode) */
 
 typedef struct {
     uint32_t magic;
@@ -1391,7 +1392,7 @@ static int fast_get_real(fmi2Component c, const fmi2ValueReference vr[], size_t 
     f = in->real_flags;
     n = in->n_buf;
     for (i = 0; i < nvr; i++)
-        if (vr[i] >= n || !(f[vr[i]] & FLAG_REAL))
+        if (vr[i] >= n || (f[vr[i]] & (FLAG_REAL | FLAG_PYTHON_GET)) != FLAG_REAL)
             return 0;
     for (i = 0; i < nvr; i++)
         value[i] = v[vr[i]];
