@@ -54,12 +54,12 @@ class TrackSlave(ArraySlave):
         self._force_vrs = [self._index[f"wheel{k}.contact_force"] for k in range(1, N_WHEELS + 1)]
         self._x_vrs = [self._index[f"wheel{k}.x"] for k in range(1, N_WHEELS + 1)]
         self._output_vrs = [self._index[n] for n in OUTPUT_NAMES]
+        self._force_idx = np.array(self._force_vrs, dtype=np.intp)
+        self._x_idx = np.array(self._x_vrs, dtype=np.intp)
+        self._output_idx = np.array(self._output_vrs, dtype=np.intp)
 
     def _pull_outputs(self):
-        m = self.model
-        vals = np.concatenate([m.rail_z, m.rail_vz, m.irregularity, m.irregularity_rate, m.rail_mass,
-                               m.rail_stiffness, m.rail_damping])
-        self.write(self._output_vrs, vals)
+        self.write(self._output_vrs, self.model.exchanged_outputs)
 
     def initialize_model(self):
         params = {n: x for n, x in self.parameter_values().items() if not n.endswith(".static_load")}
@@ -70,7 +70,5 @@ class TrackSlave(ArraySlave):
         self._pull_outputs()
 
     def step_model(self, current_time, step_size):
-        x = self.read(self._x_vrs)
-        p = self.read(self._force_vrs)
-        self.model.step(step_size, x, p)
-        self._pull_outputs()
+        # one compiled call: inputs read from and outputs written to the value array
+        self.model.step_flat(step_size, self._real, self._x_idx, self._force_idx, self._output_idx)

@@ -318,3 +318,26 @@ def exchange(state, xio, out, fpar, ipar, diag, phif, psif, fslab, irr, loc, spl
             split[5, i] = out[5, i]
             split[6, i] = out[6, i]
     return -1, 0
+
+
+@njit(cache=True)
+def exchange_flat(values, x_index, load_index, out_index, xprev, state, xio, out, fpar, ipar,
+                  diag, phif, psif, fslab, irr, loc, split):
+    """:func:`exchange` reading the end positions and loads from ``values[x_index]``,
+    ``values[load_index]`` (start positions: ``xprev``, updated to the end positions) and
+    writing ``out`` rows 0-6 to ``values[out_index]`` (row after row). ``xio`` is scratch.
+    Nothing is written unless the inputs pass (same return value as :func:`exchange`)."""
+    n = xprev.shape[0]
+    for i in range(n):
+        xio[0, i] = xprev[i]
+        xio[1, i] = values[x_index[i]]
+        xio[2, i] = values[load_index[i]]
+    bad, code = exchange(state, xio, out, fpar, ipar, diag, phif, psif, fslab, irr, loc, split)
+    if code != 0:
+        return bad, code
+    for i in range(n):
+        xprev[i] = xio[1, i]
+    for r in range(7):
+        for i in range(n):
+            values[out_index[r * n + i]] = out[r, i]
+    return -1, 0

@@ -35,6 +35,9 @@ from .parameters import (TRACK_PARAMETERS, TRACK_STRING_PARAMETERS, ZHAI_PHI,
 
 __all__ = ["TrackModel", "TrackInputError", "TRACK_PARAMETERS", "TRACK_STRING_PARAMETERS"]
 
+#: the model's outputs at each wheel, in the order of its output array (``_out`` rows)
+OUTPUT_ROWS = ("rail_z", "rail_vz", "irregularity", "irregularity_rate", "rail_mass",
+               "rail_stiffness", "rail_damping", "rail_slope")
 #: positions per fastener span in the local-model table (which covers one slab)
 LOCAL_MODEL_POINTS = 16
 #: the local model's resonance is searched below this fraction of the pinned-pinned frequency
@@ -154,15 +157,12 @@ class TrackModel:
         self._x = np.zeros(self.n_wheels)
         self._initialized = False
         self.internal_steps_taken = 0
-        n = self.n_wheels
-        self.rail_z = np.zeros(n)
-        self.rail_vz = np.zeros(n)
-        self.irregularity = np.zeros(n)
-        self.irregularity_rate = np.zeros(n)
-        self.rail_mass = np.zeros(n)
-        self.rail_stiffness = np.zeros(n)
-        self.rail_damping = np.zeros(n)
-        self.rail_slope = np.zeros(n)
+        # the outputs at the wheels (rows: OUTPUT_ROWS), a new array after every step (so
+        # an output array a caller keeps is never changed under it)
+        self._out = np.zeros((len(OUTPUT_ROWS), self.n_wheels))
+        self._xio = np.empty((3, self.n_wheels))      # kernel scratch: positions, loads
+        self._dt_last = -1.0
+        self._nsub_last = 1
 
     # ------------------------------------------------------------------ construction
     def _build_structure(self) -> None:
@@ -466,6 +466,70 @@ class TrackModel:
                                                    self.local_model_stiffness,
                                                    self.local_model_damping]))
 
+    # outputs at the wheels, end of the last step (each an array of n_wheels) [SI]
+    rail_z = property(lambda self: self._out[0], doc="Rail deflection under each wheel [m], down")
+    rail_vz = property(lambda self: self._out[1], doc="Rail vertical velocity along the wheel's path [m/s]")
+    irregularity = property(lambda self: self._out[2], doc="Irregularity Z_0 at each wheel [m], dip > 0")
+    irregularity_rate = property(lambda self: self._out[3], doc="dZ_0/dt at each wheel [m/s]")
+    rail_mass = property(lambda self: self._out[4], doc="Local rail model mass at each wheel [kg]")
+    rail_stiffness = property(lambda self: self._out[5], doc="Local rail model stiffness [N/m]")
+    rail_damping = property(lambda self: self._out[6], doc="Local rail model damping [N s/m]")
+    rail_slope = property(lambda self: self._out[7], doc="Rail slope dz/dx at each wheel [1]")
+
+    @property
+    def exchanged_outputs(self) -> np.ndarray:
+        """The seven exchanged outputs (rail_z, rail_vz, irregularity, irregularity_rate,
+        rail_mass, rail_stiffness, rail_damping), row after row: a flat view, 7 n_wheels."""
+        return self._out[:7].reshape(-1)
+
+    def _substeps(self, dt) -> tuple[int, float, float]:
+        """(nsub, h, dt) for a step ``dt`` (checked); the restart flag set on a change of h."""
+        if dt == self._dt_last:              # the usual case: the same macro step
+            nsub = self._nsub_last
+            return nsub, dt / nsub, dt
+        if not self._initialized:
+            raise TrackInputError("step: initialize() was not called")
+        try:
+            dt = float(dt)
+        except (TypeError, ValueError):
+            raise TrackInputError(f"dt: not a number ({dt!r})") from None
+        if not (math.isfinite(dt) and dt > 0.0):
+            raise TrackInputError(f"dt: must be finite and > 0, got {dt!r}")
+        nsub = max(1, int(math.ceil(dt / self.internal_step * (1.0 - 1e-12))))
+        h = dt / nsub
+        if abs(h - self._h_last) > 1e-12 * h:  # a last-bit difference is no step change
+            self._restart = 1
+        self._dt_last, self._nsub_last = dt, nsub
+        return nsub, h, dt
+
+    def _finish_step(self, nsub: int, h: float, dt: float) -> None:
+        self._restart = 0
+        self._h_last = h
+        self.internal_steps_taken += nsub
+        self.time += dt
+
+    def step_flat(self, dt: float, values: np.ndarray, x_index: np.ndarray, load_index: np.ndarray,
+                  out_index: np.ndarray) -> None:
+        """:meth:`step` with the wheel positions and loads read from ``values[x_index]`` and
+        ``values[load_index]`` (float64 array, intp indices) and the seven exchanged outputs
+        (:attr:`exchanged_outputs` order) written to ``values[out_index]``: one compiled call
+        for a caller that keeps its values in one flat array (the FMU face)."""
+        nsub, h, dt = self._substeps(dt)
+        out = np.empty_like(self._out)
+        self._fpar[0] = h
+        self._fpar[1] = dt
+        self._ipar[0] = nsub
+        self._ipar[1] = self._restart
+        xio = self._xio
+        bad, code = kernels.exchange_flat(values, x_index, load_index, out_index, self._x,
+                                          self.state, xio, out, self._fpar, self._ipar, self.diag,
+                                          self.phif, self.psif, self.fastener_slab, self._irr,
+                                          self._loc, self._split)
+        if code:
+            self._raise_input(int(bad), int(code), xio[1], xio[2], "wheel_x", "contact_force")
+        self._out = out
+        self._finish_step(nsub, h, dt)
+
     def _run(self, nsub: int, h: float, dt: float, xprev: np.ndarray, xend, p,
              xname: str = "wheel_x", pname: str = "contact_force") -> np.ndarray:
         """Check the inputs and run one exchange in the kernel; returns the end positions."""
@@ -487,8 +551,7 @@ class TrackModel:
                                      self._loc, self._split)
         if code:
             self._raise_input(int(bad), int(code), xio[1], xio[2], xname, pname)
-        (self.rail_z, self.rail_vz, self.irregularity, self.irregularity_rate, self.rail_mass,
-         self.rail_stiffness, self.rail_damping, self.rail_slope) = out
+        self._out = out
         return xio[1]
 
     def initialize(self, wheel_x, static_loads=None, time: float = 0.0) -> None:
@@ -514,6 +577,7 @@ class TrackModel:
         self.time = float(time)
         self._restart = 1
         self._h_last = -1.0
+        self._dt_last = -1.0
         self._x = x.copy()
         self._initialized = True
         # the split starts settled: the low passes at the static loads, the local model at rest
@@ -525,33 +589,16 @@ class TrackModel:
     def step(self, dt: float, wheel_x, contact_force) -> None:
         """Advance from ``time`` to ``time + dt`` under ``contact_force`` [N] (held, step mean)
         with the wheels moving linearly to ``wheel_x`` [m] (positions at the end)."""
-        if not self._initialized:
-            raise TrackInputError("step: initialize() was not called")
-        try:
-            dt = float(dt)
-        except (TypeError, ValueError):
-            raise TrackInputError(f"dt: not a number ({dt!r})") from None
-        if not (math.isfinite(dt) and dt > 0.0):
-            raise TrackInputError(f"dt: must be finite and > 0, got {dt!r}")
-        nsub = max(1, int(math.ceil(dt / self.internal_step * (1.0 - 1e-12))))
-        h = dt / nsub
-        if abs(h - self._h_last) > 1e-12 * h:  # a last-bit difference is no step change
-            self._restart = 1
-        self._x = self._run(nsub, h, dt, self._x, wheel_x, contact_force)
-        self._restart = 0
-        self._h_last = h
-        self.internal_steps_taken += nsub
-        self.time += dt
+        nsub, h, dt = self._substeps(dt)
+        self._x = self._run(nsub, h, dt, self._x, wheel_x, contact_force).copy()
+        self._finish_step(nsub, h, dt)
 
     # ------------------------------------------------------------------ state
     def get_state(self) -> dict:
         """A deep copy of everything ``step`` depends on (for FMU get/set state)."""
         return {"state": self.state.copy(), "split": self._split.copy(), "time": self.time, "restart": self._restart,
                 "h_last": self._h_last, "x": self._x.copy(), "initialized": self._initialized,
-                "outputs": [a.copy() for a in (self.rail_z, self.rail_vz, self.irregularity,
-                                               self.irregularity_rate, self.rail_mass,
-                                               self.rail_stiffness, self.rail_damping,
-                                               self.rail_slope)],
+                "outputs": self._out.copy(),
                 "steps": self.internal_steps_taken}
 
     def set_state(self, s: dict) -> None:
@@ -562,8 +609,8 @@ class TrackModel:
         self._h_last = s["h_last"]
         self._x = s["x"].copy()
         self._initialized = s["initialized"]
-        (self.rail_z, self.rail_vz, self.irregularity, self.irregularity_rate, self.rail_mass,
-         self.rail_stiffness, self.rail_damping, self.rail_slope) = [a.copy() for a in s["outputs"]]
+        self._out = s["outputs"].copy()
+        self._dt_last = -1.0
         self.internal_steps_taken = s["steps"]
 
     def summary(self) -> dict:

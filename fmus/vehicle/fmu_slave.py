@@ -3,6 +3,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
+
 from ..common.fmu_base import ArraySlave, Var, parameter_vars
 from .model import INPUTS, OUTPUTS, VehicleModel
 from .parameters import VEHICLE_PARAMETERS
@@ -42,6 +44,8 @@ class VehicleSlave(ArraySlave):
         self._input_vrs = [self._index[n] for n in INPUT_NAMES]
         self._output_vrs = [self._index[n] for n in self._output_names]
         assert len(INPUTS) * 4 == len(self._input_vrs)
+        self._input_idx = np.array(self._input_vrs, dtype=np.intp)
+        self._output_idx = np.array(self._output_vrs, dtype=np.intp)
 
     def _push_inputs(self):
         self.model.set_input_matrix(self.read(self._input_vrs))
@@ -56,6 +60,5 @@ class VehicleSlave(ArraySlave):
         self._pull_outputs()
 
     def step_model(self, current_time, step_size):
-        self._push_inputs()
-        self.model.advance(step_size)
-        self._pull_outputs()
+        # compiled calls: inputs read from and outputs written to the value array
+        self.model.step_flat(step_size, self._real, self._input_idx, self._output_idx)

@@ -342,18 +342,26 @@ N_OUT = 49
 
 
 @njit(cache=True)
-def store_inputs(values, inp):
-    """Copy the 32 inputs (rows of :data:`INPUTS` order, wheel 1..4; flat) into ``inp``
-    if every value is finite and the rail's m, k, c are >= 0; else return the flat index
-    of the first bad value and change nothing (-1 = stored)."""
+def store_inputs_at(values, index, inp):
+    """Copy the 32 inputs ``values[index[j]]`` (j: rows of :data:`INPUTS` order, wheel
+    1..4; flat) into ``inp`` if every value is finite and the rail's m, k, c are >= 0;
+    else return the j of the first bad value and change nothing (-1 = stored)."""
     n = inp.shape[1]
-    for j in range(values.shape[0]):
-        x = values[j]
+    for j in range(index.shape[0]):
+        x = values[index[j]]
         if not math.isfinite(x) or (j >= IN_RAIL_M * n and x < 0.0):
             return j
-    for j in range(values.shape[0]):
-        inp[j // n, j % n] = values[j]
+    for j in range(index.shape[0]):
+        inp[j // n, j % n] = values[index[j]]
     return -1
+
+
+@njit(cache=True)
+def pack_outputs_at(q, v, a, aux, p_mean, wheel_x0, out, values, index):
+    """:func:`pack_outputs` into ``out``, then ``values[index[j]] = out[j]``."""
+    pack_outputs(q, v, a, aux, p_mean, wheel_x0, out)
+    for j in range(index.shape[0]):
+        values[index[j]] = out[j]
 
 
 @njit(cache=True)

@@ -39,6 +39,9 @@ INPUTS = {
     "wheel{}.rail_damping": K.IN_RAIL_C,
 }
 
+#: ``set_input_matrix``'s values are the inputs themselves, in order
+_IDENTITY_INPUTS = np.arange(K.N_IN * N_WHEELS, dtype=np.intp)
+
 #: Outputs: (FMI name, unit, description).
 OUTPUTS = (
     [(f"wheel{k}.contact_force", "N", f"Normal contact force of wheel {k} (one wheel of wheelset {k}), "
@@ -183,6 +186,7 @@ class VehicleModel:
         self.p_mean = np.zeros(N_WHEELS)
         self.preload = np.zeros(6)
         self._F, self.aux, _ = K.empty_work()
+        self._out_buf = np.empty(K.N_OUT)
         self.time = 0.0
         self._h_last = None
         L_c, l_t = v["vehicle.bogie_semi_spacing"], v["bogie.semi_wheelbase"]
@@ -227,10 +231,28 @@ class VehicleModel:
             else np.asarray(values, dtype=float)
         if vals.size != K.N_IN * N_WHEELS:
             raise VehicleInputError(f"set_input_matrix needs {K.N_IN * N_WHEELS} values, got {vals.size}")
-        j = K.store_inputs(vals.reshape(-1), self.inp)
+        flat = vals.reshape(-1)
+        j = K.store_inputs_at(flat, _IDENTITY_INPUTS, self.inp)
         if j >= 0:
-            row, k = divmod(int(j), N_WHEELS)
-            self.set_input(list(INPUTS)[row].format(k + 1), vals.reshape(-1)[j])  # raises
+            self._refuse_input(int(j), flat[j])
+
+    def _refuse_input(self, j: int, value: float) -> None:
+        row, k = divmod(j, N_WHEELS)
+        self.set_input(list(INPUTS)[row].format(k + 1), value)  # raises with the reason
+        raise AssertionError("unreachable: input accepted")  # pragma: no cover
+
+    def step_flat(self, dt: float, values: np.ndarray, in_index: np.ndarray,
+                  out_index: np.ndarray) -> None:
+        """Set the 32 inputs from ``values[in_index]`` (float64 array, intp indices in
+        :data:`INPUTS` order, wheel 1..4), :meth:`advance` by ``dt``, write the outputs
+        (:data:`OUTPUT_NAMES` order) to ``values[out_index]``: compiled calls for a
+        caller that keeps its values in one flat array (the FMU face)."""
+        j = K.store_inputs_at(values, in_index, self.inp)
+        if j >= 0:
+            self._refuse_input(int(j), values[in_index[j]])
+        self.advance(dt)
+        K.pack_outputs_at(self.q, self.v, self.a, self.aux, self.p_mean, self.wheel_x0,
+                          self._out_buf, values, out_index)
 
     def set_input(self, name: str, value: float) -> None:
         """Set one exchanged input by its FMI name (``wheel2.rail_z``)."""
