@@ -444,10 +444,10 @@ print("RESULT " + json.dumps(res))
 
 
 def test_every_fmu_imports_its_package_from_the_stable_cache(built_fmus):
-    from fmus.common.fmu_base import stable_cache_dir
+    from fmus.common.cache import cache_dir
 
     res = _run_child(_STAGING_CHILD, {"fmus": [str(built_fmus / "track.fmu"), str(built_fmus / "vehicle.fmu")]})
-    cache = str(stable_cache_dir() / "fmu-packages")
+    cache = str(cache_dir() / "fmu-packages")
     assert set(res) == {"track", "vehicle"}
     for name, file in res.items():
         assert file.startswith(cache), (name, file)

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -385,12 +384,3 @@ class ArraySlave(Fmi2Slave):
 
     def step_model(self, current_time: float, step_size: float) -> None:  # pragma: no cover
         raise NotImplementedError
-
-
-def stable_cache_dir() -> Path:
-    """A folder outside the (per-instantiation) FMU extraction dir for numba's caches."""
-    root = os.environ.get("METRO_COSIM_CACHE")
-    if root:
-        return Path(root)
-    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
-    return Path(base) / "metro-cosim"
