@@ -48,6 +48,7 @@ import fnmatch
 import inspect
 import json
 import math
+import os
 import shutil
 import sys
 import time as _time
@@ -57,7 +58,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import CosimError, SimulationError, SystemDefinitionError
-from .recording import ResultRecorder
+from .recording import ResultRecorder, WriterProcess
 from .system import (Component, Connection, InitBinding, System, check_settings,  # noqa: F401
                      check_system, default_system)
 
@@ -335,12 +336,27 @@ class Master:
     (:mod:`orchestrator.worker`): ``None`` (default) the components' ``out_of_process``
     flags; ``"all"`` or ``True`` every instance; ``False`` none; or instance names (a set,
     a list, or a string ``"vehicle,track"``). The results are the same either way.
+
+    ``timing``: accumulate the wall time of every instance's ``fmi2SetReal``,
+    ``fmi2DoStep``, ``fmi2GetReal`` (an out-of-process instance: its exchange, as the
+    master waits for it), its initialization calls, the recording and the master's own
+    work; :meth:`run` puts it in ``summary["timing"]`` (:meth:`timing_summary`). Off by
+    default (``METRO_COSIM_TIMING=1`` turns it on): then nothing is timed.
     """
 
     def __init__(self, system: System, *, record=None, inputs: dict | None = None, echo_log=None,
-                 fmi_call_logger=None, out_of_process=None):
+                 fmi_call_logger=None, out_of_process=None, timing: bool | None = None):
         self.system = system
         self.fmi_call_logger = fmi_call_logger
+        #: wall-time accumulation per instance and FMI function (``summary["timing"]``);
+        #: ``None``: the environment variable ``METRO_COSIM_TIMING`` (1 = on)
+        if timing is None:
+            timing = os.environ.get("METRO_COSIM_TIMING", "").strip().lower() in ("1", "true", "yes", "on")
+        self.timing = bool(timing)
+        self._timing: dict[str, dict[str, float]] = {}
+        self._in_init = False
+        #: how the last run() stepped: "fast" (the specialised loop) or "generic"
+        self.loop = None
         check_settings(system)
         self.out_of_process = select_out_of_process(system, out_of_process)
         self.mds = load_model_descriptions(system)
@@ -465,6 +481,17 @@ class Master:
 
     def _call(self, inst: _Instance, what: str, fn, *args, t=None):
         self._current = inst
+        if self._in_init and self.timing:      # initialization (the steps: _install_step_timers)
+            t0 = _time.perf_counter()
+            try:
+                return fn(*args)
+            except CosimError:
+                raise
+            except Exception as exc:
+                self._fail(inst, what, exc, t)
+            finally:
+                acc = self._timing.setdefault(inst.name, {})
+                acc["initialization"] = acc.get("initialization", 0.0) + _time.perf_counter() - t0
         try:
             return fn(*args)
         except CosimError:
@@ -570,6 +597,63 @@ class Master:
 
     def initialize(self) -> None:
         """Instantiate, set values and initialise every instance (see module docstring)."""
+        self._in_init = True
+        try:
+            self._initialize()
+        finally:
+            self._in_init = False
+        if self.timing:
+            self._install_step_timers()
+
+    def _install_step_timers(self) -> None:
+        """Timed wrappers of the step calls (instance attributes over the methods)."""
+        pc = _time.perf_counter
+        for inst in self.instances.values():
+            acc = self._timing.setdefault(inst.name, {})
+            names = (("exchange_send", "exchange"), ("exchange_recv", "exchange")) if inst.remote else \
+                (("push_inputs", "fmi2SetReal"), ("do_step", "fmi2DoStep"), ("pull_outputs", "fmi2GetReal"))
+            for meth, key in names:
+                if meth in inst.__dict__:
+                    continue
+                acc.setdefault(key, 0.0)
+
+                def timed(*args, _f=getattr(inst, meth), _acc=acc, _k=key):
+                    t0 = pc()
+                    try:
+                        return _f(*args)
+                    finally:
+                        _acc[_k] += pc() - t0
+                setattr(inst, meth, timed)
+
+    def timing_summary(self, wall_steps: float | None = None) -> dict | None:
+        """The accumulated wall times [s] (``timing=True``): per instance and function, the
+        recording, and the master's own share of the steps (``wall_steps`` minus the FMU
+        calls and the recording)."""
+        if not self.timing:
+            return None
+        out = {"instances": {}, "unit": "s"}
+        fmu = 0.0
+        for name, acc in self._timing.items():
+            if name.startswith("_"):
+                continue
+            d = {k: float(v) for k, v in acc.items()}
+            d["steps"] = sum(v for k, v in d.items() if k != "initialization")
+            fmu += d["steps"]
+            out["instances"][name] = d
+        rec = float(self._timing.get("_master", {}).get("recording", 0.0))
+        out["fmu_calls_s"] = fmu
+        out["recording_s"] = rec
+        if wall_steps is not None:
+            out["steps_s"] = float(wall_steps)
+            out["master_s"] = float(wall_steps) - fmu - rec
+            n = max(1, self._steps_done)
+            out["per_step_us"] = {"fmu_calls": fmu / n * 1e6, "recording": rec / n * 1e6,
+                                  "master": (float(wall_steps) - fmu - rec) / n * 1e6,
+                                  "total": float(wall_steps) / n * 1e6}
+        out["loop"] = self.loop
+        return out
+
+    def _initialize(self) -> None:
         system = self.system
         t0, t1 = self.start_time, self.stop_time
         for comp in system.components:       # the workers boot concurrently
@@ -794,58 +878,54 @@ class Master:
         return n
 
     def run(self, out_dir: str | Path, *, progress: bool | None = None, csv: bool = True, mat: bool = True,
-            decimation: int | None = None) -> RunResult:
-        """Initialise, step to the stop time while recording, close. Returns a :class:`RunResult`."""
+            decimation: int | None = None, background: bool | None = None, fast: bool = True) -> RunResult:
+        """Initialise, step to the stop time while recording, close. Returns a :class:`RunResult`.
+
+        ``background``: format and write the results in a writer process (default: when the
+        platform allows it, :class:`~orchestrator.recording.ResultRecorder`); ``fast``:
+        step with the specialised loop when it applies (every instance in this process, no
+        input driven by a function, extrapolation order 0, no FMI call logger): the same
+        FMI calls with the same values as :meth:`step`, without its per-step bookkeeping.
+        """
         out_dir = Path(out_dir)
         out_dir.mkdir(parents=True, exist_ok=True)
-        dec = int(decimation or self.system.decimation)
-        if dec < 1:
-            raise SystemDefinitionError(f"decimation = {dec}: must be an integer >= 1")
+        dec = decimation or self.system.decimation
+        if not (isinstance(dec, (int, np.integer)) or (isinstance(dec, float) and dec.is_integer())) or int(dec) < 1:
+            raise SystemDefinitionError(f"decimation = {dec!r}: must be an integer >= 1")
+        dec = int(dec)
         h = float(self.system.macro_step)
         n_steps = self.step_grid()
         wall0 = _time.perf_counter()
         recorder = None
+        writer = None
         t_fail = None
         error = None
+        if background is None:
+            background = WriterProcess.available()
+        if background and (csv or mat) and WriterProcess.available():
+            # started now: its start-up overlaps the initialization
+            writer = WriterProcess.start(1 + len(self.columns))
         try:
             self.initialize()
             wall_init = _time.perf_counter() - wall0
             descs, consts, cdescs = self._descriptions()
             recorder = ResultRecorder(out_dir, self.columns, descs, dec, csv=csv, mat=mat,
                                       constants=consts, constant_descriptions=cdescs,
-                                      start_time=self.start_time)
+                                      start_time=self.start_time, background=background, writer=writer)
+            writer = None
+            if self.timing:
+                self._time_recorder(recorder)
             row = np.empty(len(self.columns))
             recorder.record(self.time, self.row(row))
             bar = _progress_bar(n_steps, progress, self.stop_time - self.start_time, h)
             chunk = max(1, n_steps // 200)
             wall_steps0 = _time.perf_counter()
-            # with workers, the row of t_n is recorded while they step from t_n (step_begin)
-            overlap = any(inst.remote for inst in self.instances.values())
-            pending = False
-            for n in range(n_steps):
-                hn = h if n < n_steps - 1 else self.stop_time - (self.start_time + (n_steps - 1) * h)
-                if abs(hn - h) <= 1e-9 * h:
-                    hn = h
-                if hn <= 0.0:
-                    break
-                try:
-                    self.step_begin(hn)
-                finally:
-                    if pending:
-                        recorder.record(self.time, self.row(row))
-                        pending = False
-                self.step_end()
-                if n == n_steps - 1:
-                    self.time = self.stop_time
-                    recorder.force(self.time, self.row(row))
-                elif overlap:
-                    pending = True
-                else:
-                    recorder.record(self.time, self.row(row))
-                if bar is not None and (n + 1) % chunk == 0:
-                    bar.update(chunk)
-            if pending:
-                recorder.record(self.time, self.row(row))
+            plan = self._fast_plan() if fast else None
+            self.loop = "fast" if plan is not None else "generic"
+            if plan is not None:
+                self._run_fast(plan, recorder, n_steps, h, bar, chunk)
+            else:
+                self._run_generic(recorder, row, n_steps, h, bar, chunk)
             if bar is not None:
                 bar.close()
             wall_steps = _time.perf_counter() - wall_steps0
@@ -857,10 +937,18 @@ class Master:
                 shutil.copyfile(wlog, out_dir / f"worker_{exc.instance}.log")   # the crash's output
                 exc.worker_log = out_dir / f"worker_{exc.instance}.log"
         finally:
-            if recorder is not None:
-                recorder.close()
-            if error is not None or sys.exc_info()[0] is not None:
-                self.close()
+            if writer is not None:          # the initialization failed: no recorder took it
+                writer.abandon()
+            try:
+                if recorder is not None:
+                    recorder.close()
+            except SimulationError as exc:  # the results could not be written (RecordingError)
+                if error is None and sys.exc_info()[0] is None:
+                    error = exc
+                    t_fail = exc.time
+            finally:
+                if error is not None or sys.exc_info()[0] is not None:
+                    self.close()
         wall = _time.perf_counter() - wall0
         results = {"csv": str(recorder.csv_path) if recorder and recorder.csv_path else None,
                    "mat": str(recorder.mat_path) if recorder and recorder.mat_path else None}
@@ -874,17 +962,214 @@ class Master:
                     summary["worker_log"] = str(error.worker_log)
             (out_dir / "summary.json").write_text(json.dumps(summary, indent=1))
             error.results = results
-            if recorder is not None and recorder.rows_written:
+            if recorder is not None and recorder.rows_written and "results up to t" not in error.args[0]:
                 error.args = (f"{error.args[0]} (results up to t = {recorder.last_time:.6g} s kept in "
                               f"{out_dir})",)
             raise error
         self.close()
         summary = self._base_summary(wall, wall_init, wall_steps, recorder)
+        if self.timing:
+            summary["timing"] = self.timing_summary(wall_steps)
         lines = self.logbook.all_lines()
         for name, text in self.worker_output.items():      # what FMUs printed in their workers
             lines += [f"[output] {name}: {ln}" for ln in text.splitlines()]
         (out_dir / "fmu.log").write_text("\n".join(lines) + "\n")
         return RunResult(out_dir, recorder.csv_path, recorder.mat_path, summary, None, list(self.columns))
+
+    def _time_recorder(self, recorder) -> None:
+        pc = _time.perf_counter
+        acc = self._timing.setdefault("_master", {"recording": 0.0})
+        for meth in ("record", "force"):
+            def timed(t, values, _f=getattr(recorder, meth)):
+                t0 = pc()
+                try:
+                    _f(t, values)
+                finally:
+                    acc["recording"] += pc() - t0
+            setattr(recorder, meth, timed)
+
+    def _run_generic(self, recorder, row, n_steps: int, h: float, bar, chunk: int) -> None:
+        """The steps through :meth:`step_begin` / :meth:`step_end` (every case)."""
+        # with workers, the row of t_n is recorded while they step from t_n (step_begin)
+        overlap = any(inst.remote for inst in self.instances.values())
+        pending = False
+        for n in range(n_steps):
+            hn = h if n < n_steps - 1 else self.stop_time - (self.start_time + (n_steps - 1) * h)
+            if abs(hn - h) <= 1e-9 * h:
+                hn = h
+            if hn <= 0.0:
+                break
+            try:
+                self.step_begin(hn)
+            finally:
+                if pending:
+                    recorder.record(self.time, self.row(row))
+                    pending = False
+            self.step_end()
+            if n == n_steps - 1:
+                self.time = self.stop_time
+                recorder.force(self.time, self.row(row))
+            elif overlap:
+                pending = True
+            else:
+                recorder.record(self.time, self.row(row))
+            if bar is not None and (n + 1) % chunk == 0:
+                bar.update(chunk)
+        if pending:
+            recorder.record(self.time, self.row(row))
+
+    # -- the specialised loop ---------------------------------------------------------------
+    def _fast_plan(self):
+        """What :meth:`_run_fast` needs, or ``None`` when it does not apply.
+
+        Every instance's outputs are moved into one contiguous buffer ``g`` (component order:
+        the order of the recorded columns when all outputs are recorded), and each
+        instance's connected inputs are passed to ``fmi2SetReal`` ordered by where their
+        source lies in ``g`` (the same value references with the same values, in another
+        order within the one call): where they form one contiguous run of ``g`` (the
+        default system: every instance) ``fmi2SetReal`` reads them from ``g`` itself, with
+        no copy; otherwise they are gathered by one ``numpy.take``. The recorded row is
+        ``g`` itself (or one ``take``). The FMI functions are called through ctypes function
+        objects of the FMU's library with prepared ctypes arguments, the status checked as
+        FMPy checks it (> fmi2Warning fails).
+        """
+        s = self.system
+        insts = [self.instances[c.name] for c in s.components]
+        if (any(i.remote for i in insts) or any(i.driven for i in insts) or int(s.extrapolation) != 0
+                or self.fmi_call_logger is not None or s.algorithm not in ("jacobi", "gauss-seidel")
+                or any(i.state != "initialized" for i in insts)):
+            return None
+        total = sum(i.n_out for i in insts)
+        glob = (ctypes.c_double * max(total, 1))()
+        offsets = {}
+        off = 0
+        for inst in insts:
+            offsets[inst.name] = off
+            n = inst.n_out
+            if n:
+                buf = (ctypes.c_double * n).from_buffer(glob, 8 * off)
+                ctypes.memmove(buf, inst._out_buf, 8 * n)
+                inst._out_buf = buf
+                inst.out = np.ctypeslib.as_array(buf)
+            off += n
+        g = np.ctypeslib.as_array(glob)[:total]
+        pc = _time.perf_counter
+        steps = []
+        for inst in insts:
+            src = np.full(inst.n_in, -1, dtype=np.intp)
+            for s_inst, si, di, _em, _any in inst.links:
+                src[di] = offsets[s_inst.name] + si
+            if (src < 0).any():
+                return None            # an input no connection drives (not in this loop)
+            order = np.argsort(src, kind="stable")
+            src = src[order]
+            n_in = inst.n_in
+            vrs = (ctypes.c_uint * max(n_in, 1))(*[inst._in_vrs[j] for j in order])
+            if n_in and np.array_equal(src, np.arange(src[0], src[0] + n_in)):
+                in_buf, idx, inp = (ctypes.c_double * n_in).from_buffer(glob, 8 * int(src[0])), None, None
+            else:
+                in_buf = (ctypes.c_double * max(n_in, 1))()
+                idx, inp = src, np.ctypeslib.as_array(in_buf)[:n_in]
+            dll = inst.fmu.dll
+            # fresh function objects without argtypes: the arguments are ctypes objects already
+            set_f, step_f, get_f = dll["fmi2SetReal"], dll["fmi2DoStep"], dll["fmi2GetReal"]
+            for f in (set_f, step_f, get_f):
+                f.restype = ctypes.c_int
+            if self.timing:
+                acc = self._timing.setdefault(inst.name, {})
+                set_f, step_f, get_f = (_timed_call(f, acc, k, pc) for f, k in
+                                        ((set_f, "fmi2SetReal"), (step_f, "fmi2DoStep"), (get_f, "fmi2GetReal")))
+            steps.append((inst, ctypes.c_void_p(inst.fmu.component), n_in, ctypes.c_size_t(n_in), idx, inp, vrs,
+                          in_buf, set_f, step_f, inst.n_out, ctypes.c_size_t(inst.n_out), inst._out_vrs,
+                          inst._out_buf, get_f))
+        pos = [offsets[c.partition(".")[0]] + self.instances[c.partition(".")[0]].out_index[c.partition(".")[2]]
+               for c in self.columns]
+        row_idx = None if pos == list(range(total)) else np.array(pos, dtype=np.intp)
+        return steps, g, row_idx
+
+    def _run_fast(self, plan, recorder, n_steps: int, h: float, bar, chunk: int) -> None:
+        steps, g, row_idx = plan
+        from fmpy.fmi1 import FMICallException
+
+        take = np.take
+        record = recorder.record
+        t0 = self.start_time
+        jacobi = self.system.algorithm == "jacobi"
+        row = g if row_idx is None else np.empty(len(row_idx))
+        last = n_steps - 1
+        h_last = self.stop_time - (t0 + last * h)
+        if abs(h_last - h) <= 1e-9 * h:
+            h_last = h
+        ct, ch = ctypes.c_double(t0), ctypes.c_double(h)       # doStep's arguments
+        no_set_prior = ctypes.c_int(1)
+
+        def fail(inst, what, status, t_at, n, t):
+            self.time = t
+            self._steps_done = n
+            self._fail(inst, what, FMICallException(function=what, status=status), t_at)
+
+        # a last step of length <= 0 is not taken (as in _run_generic)
+        n_run = n_steps if h_last > 0.0 else last
+        n = 0
+        for c0 in range(0, n_run, chunk):
+            for n in range(c0, min(c0 + chunk, n_run)):
+                t = t0 + n * h
+                ct.value = t
+                if n == last:
+                    ch.value = hn = h_last
+                else:
+                    hn = h
+                if jacobi:      # all take the outputs at t_n, then all step
+                    for (inst, c, n_in, cn_in, idx, inp, vrs, in_buf, set_f, step_f, n_out, cn_out, out_vrs,
+                         out_buf, get_f) in steps:
+                        if idx is not None:
+                            take(g, idx, out=inp, mode="clip")
+                    for (inst, c, n_in, cn_in, idx, inp, vrs, in_buf, set_f, step_f, n_out, cn_out, out_vrs,
+                         out_buf, get_f) in steps:
+                        if n_in:
+                            st = set_f(c, vrs, cn_in, in_buf)
+                            if st > 1:
+                                fail(inst, "fmi2SetReal", st, t, n, t)
+                    for (inst, c, n_in, cn_in, idx, inp, vrs, in_buf, set_f, step_f, n_out, cn_out, out_vrs,
+                         out_buf, get_f) in steps:
+                        st = step_f(c, ct, ch, no_set_prior)
+                        if st > 1:
+                            fail(inst, "fmi2DoStep", st, t, n, t)
+                    for (inst, c, n_in, cn_in, idx, inp, vrs, in_buf, set_f, step_f, n_out, cn_out, out_vrs,
+                         out_buf, get_f) in steps:
+                        if n_out:
+                            st = get_f(c, out_vrs, cn_out, out_buf)
+                            if st > 1:
+                                fail(inst, "fmi2GetReal", st, t + hn, n, t)
+                else:           # Gauss-Seidel: each reads the latest outputs (g is updated in place)
+                    for (inst, c, n_in, cn_in, idx, inp, vrs, in_buf, set_f, step_f, n_out, cn_out, out_vrs,
+                         out_buf, get_f) in steps:
+                        if n_in:
+                            if idx is not None:
+                                take(g, idx, out=inp, mode="clip")
+                            st = set_f(c, vrs, cn_in, in_buf)
+                            if st > 1:
+                                fail(inst, "fmi2SetReal", st, t, n, t)
+                        st = step_f(c, ct, ch, no_set_prior)
+                        if st > 1:
+                            fail(inst, "fmi2DoStep", st, t, n, t)
+                        if n_out:
+                            st = get_f(c, out_vrs, cn_out, out_buf)
+                            if st > 1:
+                                fail(inst, "fmi2GetReal", st, t + hn, n, t)
+                if row_idx is not None:
+                    take(g, row_idx, out=row, mode="clip")
+                if n < last:
+                    record(t0 + (n + 1) * h if hn == h else t + hn, row)
+                else:
+                    recorder.force(self.stop_time, row)
+            if bar is not None:
+                bar.update(min(c0 + chunk, n_run) - c0)
+        # the state step() would have left (the prev outputs are not kept: extrapolation 0)
+        self._steps_done = n_run
+        self.time = self.stop_time if n_run == n_steps else t0 + n_run * h
+        self._have_prev = n_run > 0
+        self._h_prev = (h_last if n_run == n_steps else h) if n_run else None
 
     def _descriptions(self):
         descs = []
@@ -923,6 +1208,18 @@ class Master:
             "out_of_process": [c.name for c in s.components if c.name in self.out_of_process],
             "initialization": self.init_info,
         }
+
+
+def _timed_call(f, acc: dict, key: str, pc):
+    """``f`` with its wall time added to ``acc[key]`` (the timing instrumentation)."""
+    acc.setdefault(key, 0.0)
+
+    def timed(*args):
+        t0 = pc()
+        r = f(*args)
+        acc[key] += pc() - t0
+        return r
+    return timed
 
 
 #: what a failure of an out-of-process step is reported in when the worker cannot say which
@@ -985,13 +1282,17 @@ def run_system(system: System | str | Path, out_dir: str | Path | None = None, *
                macro_step: float | None = None, algorithm: str | None = None, extrapolation: int | None = None,
                decimation: int | None = None, record=None, inputs: dict | None = None,
                progress: bool | None = None, report: bool = True, csv: bool = True, mat: bool = True,
-               echo_log=None, fmi_call_logger=None, out_of_process=None) -> RunResult:
+               echo_log=None, fmi_call_logger=None, out_of_process=None, timing: bool | None = None,
+               background: bool | None = None) -> RunResult:
     """Run a system (or an SSP file) and write ``results.csv``, ``results.mat``, the report.
 
     Settings given here override the system's. ``report``: write the figures and
     ``summary.json`` into ``out_dir/report`` (summary also at ``out_dir/summary.json``).
     ``out_of_process``: instances to run in their own worker process (``"all"``, names;
     default: the components' ``out_of_process`` flags), see :class:`Master`.
+    ``timing``: the wall time per instance and FMI function in ``summary["timing"]``
+    (:class:`Master`); ``background``: the results written by a writer process
+    (:meth:`Master.run`). With neither ``csv`` nor ``mat``, no results file and no figures.
     Raises :class:`SystemDefinitionError` before any step for a bad system and
     :class:`SimulationError` when an FMU fails (results so far kept on disk).
     """
@@ -1003,14 +1304,15 @@ def run_system(system: System | str | Path, out_dir: str | Path | None = None, *
     system = system.copy(**changes)
     out_dir = Path(out_dir) if out_dir is not None else Path("out") / system.name
     master = Master(system, record=record, inputs=inputs, echo_log=echo_log, fmi_call_logger=fmi_call_logger,
-                    out_of_process=out_of_process)
-    result = master.run(out_dir, progress=progress, csv=csv, mat=mat)
-    from .report import write_report
+                    out_of_process=out_of_process, timing=timing)
+    result = master.run(out_dir, progress=progress, csv=csv, mat=mat, background=background)
+    if csv or mat:
+        from .report import write_report
 
-    rep = write_report(result.mat_path if mat else result.csv_path, out_dir / "report", result.summary,
-                       figures=report)
-    result.report_dir = out_dir / "report"
-    result.summary = rep
+        rep = write_report(result.mat_path if mat else result.csv_path, out_dir / "report", result.summary,
+                           figures=report)
+        result.report_dir = out_dir / "report"
+        result.summary = rep
     (out_dir / "summary.json").write_text(json.dumps(result.summary, indent=1, default=_jsonable))
     return result
 

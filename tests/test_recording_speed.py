@@ -1,0 +1,234 @@
+"""Recording off the critical path and the master's specialised loop (issue 6).
+
+- the writer process (``ResultRecorder(background=True)``) writes the same bytes as the
+  in-process recorder, in a ring of fixed size;
+- a writer that dies mid-run fails the run with a clear error, and every row recorded is
+  still written (by the main process); a main process that dies leaves every row it
+  recorded on disk (written by the writer);
+- ``Master.run``'s specialised loop gives bit-identical results to ``Master.step()``
+  called one step at a time (Gauss-Seidel and Jacobi, with the track);
+- the timing instrumentation (``summary["timing"]``) is there only when asked for.
+"""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from orchestrator.errors import SimulationError
+from orchestrator.master import Master, run_system
+from orchestrator.recording import RecordingError, ResultRecorder, WriterProcess, read_csv, read_mat
+from orchestrator.system import default_system
+
+needs_writer = pytest.mark.skipif(not WriterProcess.available(), reason="no writer process on this platform")
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _rows(n, ncol, seed=0):
+    rng = np.random.default_rng(seed)
+    d = rng.standard_normal((n, ncol)) * np.logspace(-12, 12, ncol)
+    d[3, 0], d[4, 1], d[5, 2], d[6, 0] = np.nan, np.inf, -np.inf, -0.0
+    d[7, 1], d[8, 2] = 1e16, 1e-5            # where repr switches to the exponent form
+    return d
+
+
+def _record(out, data, background, block_rows=7, decimation=3):
+    rec = ResultRecorder(out, ["a.x", "a.y", "b.z"], ["x [m]", "y [N]", "z [1]"], decimation=decimation,
+                         block_rows=block_rows, constants={"a.p": 2.5}, background=background)
+    assert rec.background == background
+    for i, row in enumerate(data):
+        rec.record(i * 1e-3, row)
+    rec.force(len(data) * 1e-3, data[0])
+    rec.close()
+    return rec
+
+
+@needs_writer
+def test_writer_process_writes_the_same_bytes(tmp_path):
+    data = _rows(100, 3)
+    _record(tmp_path / "inline", data, False)
+    _record(tmp_path / "bg", data, True)
+    for name in ("results.csv", "results.mat"):
+        assert (tmp_path / "bg" / name).read_bytes() == (tmp_path / "inline" / name).read_bytes(), name
+    lines = (tmp_path / "bg" / "results.csv").read_text().splitlines()
+    kept = list(range(0, 100, 3))
+    assert lines[0] == "time,a.x,a.y,b.z" and len(lines) == 1 + len(kept) + 1
+    for line, i in zip(lines[1:], kept):         # Python's shortest repr of each double
+        assert line == ",".join(repr(float(v)) for v in [i * 1e-3, *data[i]])
+    assert lines[-1] == ",".join(repr(float(v)) for v in [0.1, *data[0]])
+    mat = read_mat(tmp_path / "bg" / "results.mat")
+    assert np.array_equal(mat["a.y"][:-1], data[kept, 1], equal_nan=True) and mat["a.p"] == 2.5
+
+
+@needs_writer
+def test_writer_ring_has_a_fixed_size(tmp_path):
+    rec = ResultRecorder(tmp_path, ["v"], block_rows=5, background=True)
+    blocks = rec._blocks
+    for i in range(1000):
+        rec.record(i * 0.1, [float(i)])
+        assert rec._blocks is blocks and rec._buf.base is not None
+    assert blocks.shape == (WriterProcess.SLOTS, 5, 2)
+    rec.close()
+    assert list(read_csv(tmp_path / "results.csv")["v"]) == [float(i) for i in range(1000)]
+
+
+@needs_writer
+def test_writer_killed_mid_run_fails_clearly_and_keeps_every_row(tmp_path):
+    data = _rows(60, 3, seed=1)
+    rec = ResultRecorder(tmp_path, ["a.x", "a.y", "b.z"], block_rows=10, background=True)
+    for i in range(25):
+        rec.record(i * 1e-3, data[i])
+    pid = rec._writer.pid
+    rec._writer.proc.kill()
+    rec._writer.proc.wait()
+    with pytest.raises(RecordingError) as info:
+        for i in range(25, 60):
+            rec.record(i * 1e-3, data[i])
+    msg = str(info.value)
+    assert f"writer process (pid {pid}) was killed by signal 9 (SIGKILL)" in msg
+    assert "the 30 rows recorded (up to t = 0.029 s) were written by the main process" in msg
+    assert rec.closed
+    csv, mat = read_csv(tmp_path / "results.csv"), read_mat(tmp_path / "results.mat")
+    for j, c in enumerate(["a.x", "a.y", "b.z"]):
+        assert np.array_equal(csv[c], data[:30, j], equal_nan=True)
+        assert np.array_equal(mat[c], data[:30, j], equal_nan=True)
+    assert np.array_equal(mat["time"], np.arange(30) * 1e-3)
+
+
+_DYING = textwrap.dedent("""
+    import os, sys
+    import numpy as np
+    from orchestrator.recording import ResultRecorder
+    data = np.arange(75.0).reshape(25, 3) * 0.1
+    rec = ResultRecorder(sys.argv[1], ["a", "b", "c"], block_rows=10, background=True)
+    for i in range(25):
+        rec.record(i * 1e-3, data[i])
+    print(rec._writer.pid, flush=True)
+    os._exit(3)
+""")
+
+
+@needs_writer
+def test_main_process_dying_leaves_every_recorded_row(tmp_path):
+    proc = subprocess.run([sys.executable, "-c", _DYING, str(tmp_path)], capture_output=True, text=True,
+                          cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)}, timeout=60)
+    assert proc.returncode == 3, proc.stderr
+    pid = int(proc.stdout.split()[0])
+    deadline = time.monotonic() + 30
+    while Path(f"/proc/{pid}").exists() and time.monotonic() < deadline:   # the writer finishes
+        time.sleep(0.05)
+    data = np.arange(75.0).reshape(25, 3) * 0.1
+    csv, mat = read_csv(tmp_path / "results.csv"), read_mat(tmp_path / "results.mat")
+    assert len(csv["time"]) == 25 and len(mat["time"]) == 25      # 2 full blocks + the 5 rows of the third
+    for j, c in enumerate("abc"):
+        assert np.array_equal(csv[c], data[:, j]) and np.array_equal(mat[c], data[:, j])
+
+
+# -- the master ---------------------------------------------------------------------------
+def _stepwise(system):
+    """Rows from Master.step() one step at a time (the generic path), time first."""
+    m = Master(system)
+    try:
+        m.initialize()
+        rows = [np.concatenate([[m.time], m.row()])]
+        n = m.step_grid()
+        h = m.system.macro_step
+        for k in range(n):
+            if k < n - 1:
+                m.step()
+            else:                      # the last step ends at the stop time
+                m.step(m.stop_time - (m.start_time + (n - 1) * h))
+                m.time = m.stop_time
+            rows.append(np.concatenate([[m.time], m.row()]))
+        return m.columns, np.array(rows)
+    finally:
+        m.close()
+
+
+@pytest.mark.parametrize("algorithm", ["gauss-seidel", "jacobi"])
+def test_fast_loop_is_bit_identical_to_step_by_step(fmu_dir, tmp_path, algorithm):
+    system = default_system(fmu_dir, stop_time=0.02055, algorithm=algorithm)   # ends with a shorter step
+    cols, ref = _stepwise(system)
+    m = Master(system)
+    res = m.run(tmp_path / "fast", progress=False)
+    assert m.loop == "fast"
+    mat = read_mat(res.mat_path)
+    got = np.column_stack([mat["time"]] + [mat[c] for c in cols])
+    assert got.shape == ref.shape and np.array_equal(got, ref)
+    assert got[-1, 0] == 0.02055 and res.summary["macro_steps"] == 206
+    slow = Master(system)
+    res2 = slow.run(tmp_path / "generic", progress=False, fast=False, background=False)
+    assert slow.loop == "generic"
+    assert res2.csv_path.read_bytes() == res.csv_path.read_bytes()
+    assert res2.mat_path.read_bytes() == res.mat_path.read_bytes()
+
+
+def test_fast_loop_only_where_it_applies(fmu_dir, tmp_path):
+    system = default_system(fmu_dir, rigid_rail=True, stop_time=0.002)
+    m = Master(system, inputs={"traction.command": lambda t: 1.0})
+    m.run(tmp_path / "a", progress=False)
+    assert m.loop == "generic"
+    m = Master(system.copy(extrapolation=1))
+    m.run(tmp_path / "b", progress=False)
+    assert m.loop == "generic"
+
+
+@needs_writer
+def test_master_run_with_the_writer_killed_fails_and_keeps_the_rows(fmu_dir, tmp_path, monkeypatch):
+    system = default_system(fmu_dir, rigid_rail=True, stop_time=0.3)
+    clean = run_system(system, tmp_path / "clean", report=False, progress=False).read()
+    real_flush = ResultRecorder.flush
+
+    def flush_after_killing(self):
+        if self._writer is not None and self._seq == 0:
+            self._writer.proc.send_signal(signal.SIGKILL)
+            self._writer.proc.wait()
+        real_flush(self)
+    monkeypatch.setattr(ResultRecorder, "flush", flush_after_killing)
+    out = tmp_path / "killed"
+    with pytest.raises(SimulationError) as info:
+        run_system(system, out, report=False, progress=False)
+    msg = str(info.value)
+    assert msg.startswith("recording: the writer process") and "SIGKILL" in msg
+    assert "the 2000 rows recorded (up to t = 0.1999 s) were written by the main process" in msg
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "failed" and msg.startswith(summary["error"]) and str(out) in msg
+    csv, mat = read_csv(out / "results.csv"), read_mat(out / "results.mat")
+    for c in ("time", "vehicle.vehicle.speed", "traction.motor1.torque"):
+        assert np.array_equal(csv[c], clean[c][:2000]) and np.array_equal(mat[c], clean[c][:2000])
+
+
+def test_timing_only_when_asked(fmu_dir, tmp_path, monkeypatch):
+    system = default_system(fmu_dir, rigid_rail=True, stop_time=0.005)
+    off = run_system(system, tmp_path / "off", report=False, progress=False)
+    assert "timing" not in off.summary
+    on = run_system(system, tmp_path / "on", report=False, progress=False, timing=True)
+    t = on.summary["timing"]
+    assert set(t["instances"]) == {"vehicle", "traction"} and t["loop"] == "fast"
+    for name, d in t["instances"].items():
+        assert d["fmi2DoStep"] > 0 and d["initialization"] > 0
+        assert d["steps"] == pytest.approx(d["fmi2SetReal"] + d["fmi2DoStep"] + d["fmi2GetReal"])
+    assert 0 < t["fmu_calls_s"] + t["recording_s"] < t["steps_s"] and t["master_s"] > 0
+    assert t["per_step_us"]["total"] == pytest.approx(t["steps_s"] / 50 * 1e6)
+    monkeypatch.setenv("METRO_COSIM_TIMING", "1")
+    generic = Master(system, inputs={"traction.command": lambda t: 1.0})
+    res = generic.run(tmp_path / "env", progress=False)
+    assert res.summary["timing"]["loop"] == "generic"
+    assert res.summary["timing"]["instances"]["traction"]["fmi2DoStep"] > 0
+    # same results with and without the instrumentation
+    assert (tmp_path / "on" / "results.csv").read_bytes() == (tmp_path / "off" / "results.csv").read_bytes()
+
+
+def test_run_without_result_files(fmu_dir, tmp_path):
+    res = run_system(default_system(fmu_dir, rigid_rail=True, stop_time=0.003), tmp_path, csv=False, mat=False,
+                     progress=False)
+    assert res.csv_path is None and res.mat_path is None and res.summary["recorded_rows"] == 31
+    assert not (tmp_path / "results.csv").exists() and (tmp_path / "summary.json").is_file()
