@@ -316,8 +316,8 @@ class RunResult:
         from .recording import read_csv, read_mat
 
         if self.mat_path is not None and self.mat_path.is_file():
-            data = read_mat(self.mat_path)
             keep = ["time"] + list(columns or self.columns)
+            data = read_mat(self.mat_path, columns=keep)   # streamed: only these columns
             return {k: data[k] for k in keep}
         return read_csv(self.csv_path, columns)
 

@@ -722,58 +722,122 @@ def read_csv(path: str | Path, columns: list[str] | None = None) -> dict[str, np
     return {name: data[:, i].copy() for i, name in enumerate(header)}
 
 
-def _read_matrix(f):
+def _read_header(f):
+    """(name, dtype, mrows, ncols) of the next MAT v4 matrix, or None at the end."""
     head = f.read(20)
     if len(head) < 20:
         return None
     mtype, mrows, ncols, imagf, namlen = struct.unpack("<5i", head)
     name = f.read(namlen).rstrip(b"\0").decode("ascii")
     p = (mtype // 10) % 10
-    dtype = {0: "<f8", 1: "<f4", 2: "<i4", 3: "<i2", 4: "<u2", 5: "u1"}[p]
+    dtype = np.dtype({0: "<f8", 1: "<f4", 2: "<i4", 3: "<i2", 4: "<u2", 5: "u1"}[p])
+    return name, dtype, mrows, ncols
+
+
+def _read_body(f, dtype, mrows, ncols) -> np.ndarray:
     count = mrows * ncols
-    raw = f.read(count * np.dtype(dtype).itemsize)
-    data = np.frombuffer(raw, dtype=dtype, count=len(raw) // np.dtype(dtype).itemsize)
+    raw = f.read(count * dtype.itemsize)
+    data = np.frombuffer(raw, dtype=dtype, count=len(raw) // dtype.itemsize)
     if data.size < count:  # truncated: keep whole columns only
         ncols = data.size // max(mrows, 1)
         data = data[:mrows * ncols]
-    return name, data.reshape((ncols, mrows)).T, mtype % 10 == 1
+    return data.reshape((ncols, mrows)).T
 
 
-def read_mat(path: str | Path) -> dict[str, np.ndarray]:
+def _read_rows_streamed(f, dtype, mrows, ncols, rows, chunk: int = 4096) -> np.ndarray:
+    """Rows ``rows`` of a (mrows x ncols) column-major matrix, read ``chunk`` columns at a
+    time (memory: the rows kept plus one chunk, not the matrix)."""
+    out = np.empty((len(rows), ncols))
+    done = 0
+    while done < ncols:
+        k = min(chunk, ncols - done)
+        raw = f.read(k * mrows * dtype.itemsize)
+        got = len(raw) // (mrows * dtype.itemsize)   # whole columns only (a truncated file)
+        if got:
+            block = np.frombuffer(raw, dtype=dtype, count=got * mrows).reshape(got, mrows)
+            out[:, done:done + got] = block[:, rows].T
+        done += got
+        if got < k:
+            return out[:, :done]
+    return out
+
+
+def read_mat(path: str | Path, columns=None) -> dict[str, np.ndarray]:
     """A Dymola-format result file as {name: array}: trajectories over time, constants as
-    0-d arrays (our own reader: no scipy needed; handles both binTrans and binNormal)."""
+    0-d arrays (our own reader: no scipy needed; handles both binTrans and binNormal).
+
+    ``columns``: only these names (a collection, or a predicate on the name), and
+    ``time``; unknown names are left out. In a binTrans file the trajectories are then read
+    block by block, so memory stays that of the columns asked for, whatever the file's
+    size."""
+    if columns is None:
+        wanted = None
+    elif callable(columns):
+        wanted = _Predicate(columns)
+    else:
+        wanted = set(columns) | {"time"}
     mats = {}
+    streamed = {}
+    names = info = None
+    trans = False
     with open(path, "rb") as f:
         while True:
-            m = _read_matrix(f)
-            if m is None:
+            head = _read_header(f)
+            if head is None:
                 break
-            mats[m[0]] = (m[1], m[2])
-    aclass = ["".join(map(chr, row)).rstrip() for row in mats["Aclass"][0]]
-    trans = len(aclass) > 3 and aclass[3] == "binTrans"
-
-    def strings(key):
-        m = mats[key][0]
-        m = m.T if trans else m
-        return [bytes(r).decode("utf-8").rstrip() for r in m.astype(np.uint8)]
-
-    names = strings("name")
-    info = mats["dataInfo"][0]
-    info = info if trans else info.T          # (4, n)
+            name, dtype, mrows, ncols = head
+            if name == "data_2" and wanted is not None and trans and names is not None:
+                rows = sorted({int(abs(info[1, i])) - 1 for i, n in enumerate(names)
+                               if n in wanted and int(info[0, i]) in (0, 2)} | {0})
+                streamed = dict(zip(rows, _read_rows_streamed(f, dtype, mrows, ncols, rows)))
+                continue
+            mats[name] = _read_body(f, dtype, mrows, ncols)
+            if name == "Aclass":
+                aclass = ["".join(map(chr, row)).rstrip() for row in mats["Aclass"]]
+                trans = len(aclass) > 3 and aclass[3] == "binTrans"
+            elif name in ("name", "dataInfo") and "name" in mats and "dataInfo" in mats:
+                names = _mat_strings(mats["name"], trans)
+                info = mats["dataInfo"] if trans else mats["dataInfo"].T   # (4, n)
+    if names is None:
+        names = _mat_strings(mats["name"], trans)
+        info = mats["dataInfo"] if trans else mats["dataInfo"].T
     blocks = {}
     for b in (1, 2):
         if f"data_{b}" in mats:
-            d = mats[f"data_{b}"][0]
+            d = mats[f"data_{b}"]
             blocks[b] = d if trans else d.T      # rows = variables, columns = times
+
+    def row_of(blk, r):
+        if blk == 2 and streamed:
+            return streamed[r]
+        return blocks[blk][r]
+
     out = {}
     for i, n in enumerate(names):
+        if wanted is not None and n not in wanted:
+            continue
         blk, col = int(info[0, i]), int(info[1, i])
         if blk == 0:
-            out[n] = blocks[2][0].copy() if 2 in blocks else blocks[1][0].copy()
+            out[n] = (row_of(2, 0) if (2 in blocks or streamed) else blocks[1][0]).copy()
             continue
-        row = blocks[blk][abs(col) - 1] * (1.0 if col > 0 else -1.0)
+        row = row_of(blk, abs(col) - 1) * (1.0 if col > 0 else -1.0)
         out[n] = row.copy() if blk == 2 else np.asarray(row[0])
     return out
+
+
+class _Predicate:
+    """``name in wanted`` for a predicate (time always wanted)."""
+
+    def __init__(self, fn):
+        self.fn = fn
+
+    def __contains__(self, name) -> bool:
+        return name == "time" or bool(self.fn(name))
+
+
+def _mat_strings(m: np.ndarray, trans: bool) -> list[str]:
+    m = m.T if trans else m
+    return [bytes(r).decode("utf-8").rstrip() for r in m.astype(np.uint8)]
 
 
 def read_mat_dataframe(path: str | Path):

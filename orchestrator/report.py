@@ -60,12 +60,32 @@ def _expand(pattern: str) -> list[str]:
     return [pattern]
 
 
-def load_results(path: str | Path) -> dict[str, np.ndarray]:
-    """A results file (``.mat`` Dymola format or ``results.csv``) as {name: array}."""
+#: every variable the report reads (figures, summary, mesh frequency)
+REPORT_VARIABLES = frozenset(
+    list(SUMMARY_SIGNALS) + [v for _, _, pats, _, _ in TIME_FIGURES for p in pats for v in _expand(p)]
+    + [v for _, _, v in STFT_FIGURES]
+    + ["vehicle.speed", "traction.tractive_effort", "gear.gear_teeth", "wheel.radius"])
+
+
+def is_report_column(name: str) -> bool:
+    """Whether ``name`` (``<instance>.<variable>`` or a variable) is one the report reads."""
+    return any(name == v or (name.endswith("." + v) and name.count(".") == v.count(".") + 1)
+               for v in REPORT_VARIABLES)
+
+
+def load_results(path: str | Path, columns=None) -> dict[str, np.ndarray]:
+    """A results file (``.mat`` Dymola format or ``results.csv``) as {name: array};
+    ``columns`` (names or a predicate): only those (a ``.mat`` file is then streamed)."""
     from .recording import read_csv, read_mat
 
     path = Path(path)
-    return read_mat(path) if path.suffix == ".mat" else read_csv(path)
+    if path.suffix == ".mat":
+        return read_mat(path, columns=columns)
+    data = read_csv(path)
+    if columns is None:
+        return data
+    keep = columns if callable(columns) else set(columns).__contains__
+    return {k: v for k, v in data.items() if k == "time" or keep(k)}
 
 
 def find_column(data: dict, variable: str) -> str | None:
@@ -177,7 +197,8 @@ def write_report(results: str | Path | dict, out_dir: str | Path, run_summary: d
     """Write the figures and ``summary.json`` into ``out_dir``; return the summary."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    data = results if isinstance(results, dict) else load_results(results)
+    # only the columns the report uses: a 60 s run's file is 0.4 GB, its report's share 0.1 GB
+    data = results if isinstance(results, dict) else load_results(results, columns=is_report_column)
     summary = summarize(data, run_summary)
     written = []
     if figures and data["time"].size >= 2:

@@ -91,3 +91,30 @@ def test_compare_metrics():
     # a coarser record is compared at the common instants
     coarse = {k: v[::10] for k, v in _signals(t).items()}
     assert compare(coarse, ref)["samples"] == t[::10].size
+
+
+def test_read_mat_columns_streamed_equal_the_full_read(tmp_path):
+    """read_mat(columns=...) reads only the columns asked for (names or a predicate; time
+    always; unknown names left out), block by block, with the very values of a full read,
+    also from a file cut in the middle of a time point."""
+    from orchestrator.recording import MatResultWriter, read_mat
+
+    names = [f"a.x{i}" for i in range(7)]
+    w = MatResultWriter(tmp_path / "r.mat", names, constants={"a.c": 2.5})
+    t = np.arange(10000) * 1e-4
+    vals = np.sin(np.outer(t, np.arange(1, 8))) * np.arange(1, 8)
+    w.append(t, vals)
+    w.flush()
+    w.close()
+    full = read_mat(tmp_path / "r.mat")
+    part = read_mat(tmp_path / "r.mat", columns=["a.x5", "a.c", "a.x1", "nope"])
+    assert sorted(part) == ["a.c", "a.x1", "a.x5", "time"]
+    for k in part:
+        assert np.array_equal(part[k], full[k])
+    assert np.array_equal(part["a.x5"], vals[:, 5])
+    pred = read_mat(tmp_path / "r.mat", columns=lambda n: n.endswith("x3"))
+    assert sorted(pred) == ["a.x3", "time"] and np.array_equal(pred["a.x3"], vals[:, 3])
+    raw = (tmp_path / "r.mat").read_bytes()
+    (tmp_path / "cut.mat").write_bytes(raw[:-(8 * 8 * 3 + 5)])   # 3 time points and a bit lost
+    cut = read_mat(tmp_path / "cut.mat", columns=["a.x2"])
+    assert np.array_equal(cut["a.x2"], vals[:-4, 2]) and np.array_equal(cut["time"], t[:-4])
