@@ -762,6 +762,46 @@ def _read_rows_streamed(f, dtype, mrows, ncols, rows, chunk: int = 4096) -> np.n
     return out
 
 
+def iter_mat_trajectories(path: str | Path, columns, chunk: int = 20000):
+    """The trajectories ``columns`` (names or a predicate; time first) of a binTrans
+    result file, ``chunk`` time points at a time: yields (names, block), block shaped
+    (k, len(names)). Constants are not included. Memory: one chunk."""
+    wanted = _Predicate(columns) if callable(columns) else set(columns) | {"time"}
+    mats = {}
+    with open(path, "rb") as f:
+        while True:
+            head = _read_header(f)
+            if head is None:
+                return
+            name, dtype, mrows, ncols = head
+            if name == "data_2":
+                break
+            mats[name] = _read_body(f, dtype, mrows, ncols)
+        aclass = ["".join(map(chr, row)).rstrip() for row in mats["Aclass"]]
+        if not (len(aclass) > 3 and aclass[3] == "binTrans"):
+            raise ValueError(f"{path}: not a binTrans result file")
+        names = _mat_strings(mats["name"], True)
+        info = mats["dataInfo"]
+        sel = [(n, int(info[0, i]), int(info[1, i])) for i, n in enumerate(names)
+               if n in wanted and int(info[0, i]) in (0, 2)]
+        sel.sort(key=lambda x: x[1] != 0)                       # time first
+        rows = np.array([abs(c) - 1 if b == 2 else 0 for _, b, c in sel], dtype=np.intp)
+        signs = np.array([-1.0 if (b == 2 and c < 0) else 1.0 for _, b, c in sel])
+        out_names = [n for n, _, _ in sel]
+        done = 0
+        while done < ncols:
+            k = min(chunk, ncols - done)
+            raw = f.read(k * mrows * dtype.itemsize)
+            got = len(raw) // (mrows * dtype.itemsize)
+            if got == 0:
+                return
+            block = np.frombuffer(raw, dtype=dtype, count=got * mrows).reshape(got, mrows)
+            yield out_names, block[:, rows] * signs
+            done += got
+            if got < k:
+                return
+
+
 def read_mat(path: str | Path, columns=None) -> dict[str, np.ndarray]:
     """A Dymola-format result file as {name: array}: trajectories over time, constants as
     0-d arrays (our own reader: no scipy needed; handles both binTrans and binNormal).

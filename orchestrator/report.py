@@ -125,6 +125,97 @@ def signal_stats(x: np.ndarray) -> dict:
             "std": float(np.std(x)), "final": float(x[-1])}
 
 
+class _RunningStats:
+    """signal_stats over a signal that arrives in pieces (Chan et al.'s merge of mean and
+    sum of squared deviations), memory independent of its length."""
+
+    def __init__(self):
+        self.n = 0
+        self.mean = 0.0
+        self.m2 = 0.0
+        self.sumsq = 0.0
+        self.lo = math.inf
+        self.hi = -math.inf
+        self.final = math.nan
+
+    def add(self, x: np.ndarray) -> None:
+        if x.size == 0:
+            return
+        n_b = x.size
+        mean_b = float(np.mean(x))
+        m2_b = float(np.sum((x - mean_b) ** 2))
+        n = self.n + n_b
+        delta = mean_b - self.mean
+        self.mean += delta * n_b / n
+        self.m2 += m2_b + delta * delta * self.n * n_b / n
+        self.n = n
+        self.sumsq += float(np.dot(x, x))
+        self.lo = min(self.lo, float(np.min(x)))
+        self.hi = max(self.hi, float(np.max(x)))
+        self.final = float(x[-1])
+
+    def result(self) -> dict:
+        if self.n == 0:
+            return {}
+        return {"max_abs": max(abs(self.lo), abs(self.hi)), "min": self.lo, "max": self.hi,
+                "rms": math.sqrt(self.sumsq / self.n), "mean": self.mean,
+                "std": math.sqrt(max(self.m2, 0.0) / self.n), "final": self.final}
+
+
+def summarize_file(path: str | Path, run_summary: dict | None = None) -> dict:
+    """:func:`summarize` of a ``results.mat`` file, read block by block (memory does not
+    grow with the run's length)."""
+    from .recording import iter_mat_trajectories, read_mat
+
+    consts = {k: v for k, v in read_mat(path, columns=lambda n: n.endswith(("gear.gear_teeth", "wheel.radius"))).items()
+              if np.ndim(v) == 0}
+    stats: dict = {}
+    cols_of: dict = {}
+    t_first = t_last = None
+    n_rows = 0
+    speed_col = None
+    dist = 0.0
+    v_max = -math.inf
+    prev = None                                  # (t, v) at the end of the last block
+    for names, block in iter_mat_trajectories(path, is_report_column):
+        if not cols_of:
+            probe = {n: np.empty(0) for n in names}
+            for var in SUMMARY_SIGNALS:
+                col = find_column(probe, var)
+                if col is not None:
+                    cols_of[col] = names.index(col)
+                    stats[col] = _RunningStats()
+            speed_col = find_column(probe, "vehicle.speed")
+        t = block[:, 0]
+        if t_first is None and t.size:
+            t_first = float(t[0])
+        t_last = float(t[-1])
+        n_rows += t.size
+        for col, j in cols_of.items():
+            stats[col].add(block[:, j])
+        if speed_col is not None:
+            v = block[:, names.index(speed_col)]
+            tt, vv = (t, v) if prev is None else (np.r_[prev[0], t], np.r_[prev[1], v])
+            dist += float(np.sum(0.5 * (vv[1:] + vv[:-1]) * np.diff(tt)))
+            v_max = max(v_max, float(np.max(v)))
+            prev = (t[-1], v[-1])
+    out = dict(run_summary or {})
+    out["signals"] = {c: st.result() for c, st in stats.items()}
+    if speed_col is not None and prev is not None:
+        out["final_speed_m_s"] = float(prev[1])
+        out["final_speed_km_h"] = float(prev[1] * 3.6)
+        out["max_speed_m_s"] = v_max
+        out["distance_m"] = dist
+        z_g = _constant(consts, "gear.gear_teeth", 107.0)
+        r0 = _constant(consts, "wheel.radius", 0.42)
+        out["final_mesh_frequency_Hz"] = float(z_g * abs(prev[1]) / (2.0 * math.pi * r0))
+        out["gear_teeth"] = z_g
+        out["wheel_radius_m"] = r0
+    out["recorded_samples"] = int(n_rows)
+    out["time_span_s"] = [t_first, t_last] if n_rows else []
+    return out
+
+
 def summarize(data: dict, run_summary: dict | None = None) -> dict:
     """The numbers of summary.json."""
     t = data["time"]
@@ -197,6 +288,12 @@ def write_report(results: str | Path | dict, out_dir: str | Path, run_summary: d
     """Write the figures and ``summary.json`` into ``out_dir``; return the summary."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    if not figures and not isinstance(results, dict) and Path(results).suffix == ".mat":
+        # no figures: the summary streamed from the file (memory independent of its length)
+        summary = summarize_file(results, run_summary)
+        summary["figures"] = []
+        (out_dir / "summary.json").write_text(json.dumps(summary, indent=1, default=_jsonable))
+        return summary
     # only the columns the report uses: a 60 s run's file is 0.4 GB, its report's share 0.1 GB
     data = results if isinstance(results, dict) else load_results(results, columns=is_report_column)
     summary = summarize(data, run_summary)

@@ -118,3 +118,33 @@ def test_read_mat_columns_streamed_equal_the_full_read(tmp_path):
     (tmp_path / "cut.mat").write_bytes(raw[:-(8 * 8 * 3 + 5)])   # 3 time points and a bit lost
     cut = read_mat(tmp_path / "cut.mat", columns=["a.x2"])
     assert np.array_equal(cut["a.x2"], vals[:-4, 2]) and np.array_equal(cut["time"], t[:-4])
+
+
+def test_streamed_summary_equals_the_summary_of_the_loaded_file(tmp_path):
+    """summary.json without figures is computed block by block from the MAT file (memory
+    independent of the run's length): the same numbers as from the whole file loaded,
+    across block boundaries (45 000 rows, blocks of 20 000)."""
+    import math
+
+    from orchestrator.recording import MatResultWriter
+    from orchestrator.report import is_report_column, load_results, summarize, summarize_file
+
+    names = ["vehicle.vehicle.speed", "vehicle.wheel1.contact_force", "vehicle.motor2.az",
+             "vehicle.gear3.dte", "track.wheel1.rail_z"]
+    t = np.arange(45000) * 1e-4
+    rng = np.random.default_rng(3)
+    vals = np.column_stack([0.5 * t + 0.01 * np.sin(40 * t), 7e4 + 1e3 * rng.standard_normal(t.size),
+                            np.sin(900 * t), 1e-5 + 1e-6 * np.cos(300 * t), -4e-4 + 0 * t])
+    w = MatResultWriter(tmp_path / "r.mat", names, constants={"vehicle.gear.gear_teeth": 107.0,
+                                                              "vehicle.wheel.radius": 0.42})
+    w.append(t, vals)
+    w.close()
+    full = summarize(load_results(tmp_path / "r.mat", columns=is_report_column))
+    streamed = summarize_file(tmp_path / "r.mat")
+    assert set(streamed["signals"]) == set(full["signals"]) == set(names[:4])
+    for col, st in full["signals"].items():
+        for q, x in st.items():
+            assert math.isclose(streamed["signals"][col][q], x, rel_tol=1e-9, abs_tol=1e-18), (col, q)
+    for key in ("final_speed_m_s", "max_speed_m_s", "distance_m", "final_mesh_frequency_Hz",
+                "recorded_samples", "time_span_s"):
+        assert streamed[key] == pytest.approx(full[key], rel=1e-12), key
