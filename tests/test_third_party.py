@@ -25,6 +25,7 @@ here with the install step, it is not skipped, since both install on this machin
 from __future__ import annotations
 
 import json
+import math
 import os
 import subprocess
 import sys
@@ -690,3 +691,72 @@ print("RESULT " + json.dumps({"during": during, "after": after}))
         r = json.loads(lines[-1][len("RESULT "):])
         assert all(x != 0.0 for x in r["after"]), (comp, r)
         assert r["during"] == r["after"], f"{comp}: outputs in initialization mode {r['during']} != {r['after']}"
+
+
+# ---------------------------------------------------------------------------------------
+# libcosim's communication points from t = 0.5 s on. It passes the step t(n+1) - t(n) of
+# its nanosecond times converted to seconds (``n * 100000 / 1e9``): from 0.5 s on these
+# doubles are rounded to 1.1e-16 s (their ulp), and consecutive steps differ by 1.1e-16 s,
+# 1.1e-12 of 1e-4 s. The track and the vehicle took a change above 1e-12 relative for a change of
+# step and restarted their two-step integrators (psi = phi = 0) at it: in the default
+# system twice every 10 steps from 0.5005 s on, and the run drifted off ours from there
+# (0.06 N at 0.55 s, x150 per 50 ms, contact lost at 0.75 s, the track refusing a wheel
+# position at 0.89 s). Both now allow the rounding of the time points (8 eps t).
+LC_N0 = 5000                       # from t = 0.5 s
+
+
+def _libcosim_steps(n0: int, n: int, step_ns: int = 100_000) -> list:
+    """The steps libcosim passes from t = n0 steps on (its to-double of the time points)."""
+    return [(k + 1) * step_ns / 1e9 - k * step_ns / 1e9 for k in range(n0, n0 + n)]
+
+
+def test_track_and_vehicle_take_libcosims_rounded_steps_for_the_same_step():
+    """The models stepped with libcosim's rounded steps from t = 0.5 s give what they give
+    with 1e-4 s exactly, within the steps' own difference (before: track 6e-4 of rail_z,
+    vehicle outputs up to 100 %, from the restarts)."""
+    from fmus.track.model import TrackModel
+    from fmus.vehicle.model import VehicleModel
+
+    n = 1000
+    lc = _libcosim_steps(LC_N0, n)
+    assert max(lc) - min(lc) > 1e-12 * H          # what the models must not take for a change
+    x0, p0 = np.array([40.0, 37.8, 24.1, 21.9]), np.array([70e3, 69e3, 71e3, 70e3])
+
+    def track(steps):
+        m = TrackModel()
+        m.initialize(x0, p0, time=LC_N0 * H)
+        out = []
+        for k, dt in enumerate(steps):
+            m.step(dt, x0 + 1e-5 * k, p0 + 500.0 * math.sin(2 * math.pi * 40 * k * H))
+            out.append(np.concatenate([m.rail_z, m.rail_vz]))
+        return np.array(out)
+
+    def vehicle(steps):
+        m = VehicleModel()
+        for k in range(1, 5):
+            m.set_input(f"motor{k}.torque", 1500.0)
+        m.initialize(time=LC_N0 * H)
+        out = []
+        for dt in steps:
+            m.advance(dt)
+            out.append(m.output_values())
+        return np.array(out)
+
+    for name, run in (("track", track), ("vehicle", vehicle)):
+        exact, rounded = run([H] * n), run(lc)
+        scale = np.max(np.abs(exact), axis=0)
+        used = scale > 0
+        err = np.max(np.abs(rounded - exact)[:, used] / scale[used])
+        assert err < 1e-10, f"{name}: {err:.1e} of a signal's range with libcosim's steps"
+
+
+def test_libcosim_runs_the_default_ssp_past_0_5_s_like_our_jacobi_run(default_ssp):
+    """The default system in libcosim to 0.6 s (1000 steps past the first rounded ones),
+    compared with our Jacobi run: before the fix 1.4e-4 of the contact forces at 0.6 s."""
+    n = 6000
+    ours = run_system_master("ours", default_ssp, n=n)["rows"]
+    lc = run_system_master("libcosim", default_ssp, n=n)["rows"]
+    err = per_signal(lc, ours)
+    worst = max(err, key=err.get)
+    print(f"libcosim to {n * H:g} s: worst {worst} {err[worst]:.1e}")
+    assert err[worst] <= FULL_TOL, err

@@ -28,6 +28,7 @@ from scipy.optimize import brentq
 
 from ..common.cache import cached_arrays, digest
 from ..common.parameters import ParameterError, ParameterSet
+from ..common.stepping import is_step_change
 from . import kernels
 from .irregularity import ProfileFileError, build_profile
 from .parameters import (TRACK_PARAMETERS, TRACK_STRING_PARAMETERS, ZHAI_PHI,
@@ -497,7 +498,9 @@ class TrackModel:
             raise TrackInputError(f"dt: must be finite and > 0, got {dt!r}")
         nsub = max(1, int(math.ceil(dt / self.internal_step * (1.0 - 1e-12))))
         h = dt / nsub
-        if abs(h - self._h_last) > 1e-12 * h:  # a last-bit difference is no step change
+        # rounding of the master's time points is no step change (libcosim: restarting at
+        # every rounded step made the run diverge; fmus/common/stepping.py)
+        if is_step_change(h, self._h_last, dt, self.time, nsub):
             self._restart = 1
         self._dt_last, self._nsub_last = dt, nsub
         return nsub, h, dt

@@ -21,6 +21,7 @@ import math
 import numpy as np
 
 from ..common.parameters import ParameterSet
+from ..common.stepping import is_step_change
 from . import kernels as K
 from .gear_mesh import GEAR_PARAMETERS, gear_geometry, mesh_stiffness_table
 from .parameters import vehicle_parameters
@@ -401,7 +402,8 @@ class VehicleModel:
             raise VehicleInputError(f"communication step {dt!r} s must be a positive finite number")
         n = max(1, math.ceil(dt / self.h_max - 1e-9))
         h = dt / n
-        restart = self._h_last is None or abs(h - self._h_last) > 1e-12 * h
+        # rounding of the master's time points is no step change (fmus/common/stepping.py)
+        restart = self._h_last is None or is_step_change(h, self._h_last, dt, self.time, n)
         bad = K.advance(self.q, self.v, self.a, self.a_prev, restart, self.reset_local_model, h, n, self.par, self.table, self.inp,
                   self.p_ref, self.preload, self.minv, self._F, self.aux, self.p_mean)
         self._h_last = h
