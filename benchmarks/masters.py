@@ -11,12 +11,14 @@ vehicle's ``coupling.reset_local_model = 0``, docs/coupling.md). Every run is a 
 process (start-up included), after one short warm-up; the third-party masters are
 Jacobi-type at a fixed step of 1e-4 s and record as little as they can (FMPy: its
 default outputs in memory; libcosim: a last-value observer, ``simulate_until``; ecos:
-``step``), ours writes results.csv and results.mat of every output. Ours runs
-Gauss-Seidel (its default for the SSP, from the SSP's annotation) and Jacobi.
+``step``), ours writes results.csv and results.mat of every output (``ours``,
+``ours-jacobi``) or results.mat only (``ours-mat``: ``--no-csv``, the closest to what the
+others record). Ours runs Gauss-Seidel (its default for the SSP, from the SSP's
+annotation) and Jacobi.
 
 Printed: process wall time, the stepping part where the master reports it, and the ratio
 ours (Gauss-Seidel, process wall) / theirs (process wall): below 0.5 is "2x faster".
-A master that fails (e.g. the full system under Jacobi at 1e-4 s) is reported as failed.
+A master that fails (FMPy's ``simulate_ssp`` on the full system) is reported as failed.
 """
 from __future__ import annotations
 
@@ -126,8 +128,9 @@ def make_ssp(system: str, work: Path, fmu_dir: Path, stop: float) -> Path:
 def run_one(master: str, ssp: Path, stop: float, out: Path) -> dict:
     if master.startswith("ours"):
         alg = "jacobi" if master == "ours-jacobi" else "gauss-seidel"
+        extra = ["--no-csv"] if master == "ours-mat" else []   # results.mat only
         r = run_measured(cli("run", str(ssp), "--stop-time", repr(stop), "--algorithm", alg, "--out", str(out),
-                             "--no-report", "--quiet"))
+                             "--no-report", "--quiet", *extra))
         s = read_summary(out)
         r["steps_s"] = s.get("wall_time_steps_s")
         if r["returncode"]:
@@ -144,7 +147,7 @@ def run_one(master: str, ssp: Path, stop: float, out: Path) -> dict:
     return r
 
 
-MASTERS = ("ours", "ours-jacobi", "fmpy", "libcosim", "ecos")
+MASTERS = ("ours", "ours-mat", "ours-jacobi", "fmpy", "libcosim", "ecos")
 
 
 def main(argv=None) -> int:

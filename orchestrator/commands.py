@@ -49,10 +49,11 @@ def _cmd_run(args) -> int:
     changes = {"stop_time": args.stop_time, "macro_step": args.macro_step, "algorithm": args.algorithm,
                "extrapolation": args.extrapolation, "decimation": args.decimation}
     result = run_system(system, args.out, progress=None if not args.quiet else False, report=not args.no_report,
-                        out_of_process=args.out_of_process,
+                        out_of_process=args.out_of_process, csv=not args.no_csv,
                         **{k: v for k, v in changes.items() if v is not None})
     s = result.summary
-    print(f"results: {result.csv_path}")
+    if result.csv_path:
+        print(f"results: {result.csv_path}")
     if result.mat_path:
         print(f"results (MAT, Dymola format): {result.mat_path}")
     if result.report_dir:
@@ -151,6 +152,9 @@ def register(subparsers) -> None:
     p.add_argument("--decimation", type=int, default=None, help="record every N-th macro step (default: 1)")
     p.add_argument("--out", type=Path, default=Path("out") / "run", help="output folder (default: %(default)s)")
     p.add_argument("--no-report", action="store_true", help="skip the figures (summary.json is written)")
+    p.add_argument("--no-csv", action="store_true",
+                   help="write results.mat only (formatting results.csv costs ~40 us a row; the MAT file "
+                        "holds the same values, exactly)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--out-of-process", metavar="NAME[,NAME...]|all", default=None,
                    help="run these instances (or all) each in its own worker process; with "

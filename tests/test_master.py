@@ -204,6 +204,24 @@ def test_cli_run_writes_results_and_report(fmu_dir, tmp_path, capsys):
     assert {"final_speed_m_s", "wall_time_s", "real_time_factor", "signals"} <= set(s)
 
 
+def test_cli_run_no_csv_writes_the_mat_file_only(fmu_dir, tmp_path, capsys):
+    """--no-csv: results.mat (and the summary, streamed from it) without results.csv; the
+    MAT file holds what the run with both files records."""
+    from orchestrator.recording import read_mat
+
+    args = ["run", "--rigid-rail", "--fmu-dir", str(fmu_dir), "--stop-time", "0.01", "--quiet", "--no-report"]
+    assert cli.main(args + ["--out", str(tmp_path / "both")]) == 0
+    capsys.readouterr()
+    assert cli.main(args + ["--out", str(tmp_path / "mat"), "--no-csv"]) == 0
+    out = capsys.readouterr().out
+    assert "results: " not in out and f"results (MAT, Dymola format): {tmp_path / 'mat' / 'results.mat'}" in out
+    assert not (tmp_path / "mat" / "results.csv").exists()
+    a, b = read_mat(tmp_path / "both" / "results.mat"), read_mat(tmp_path / "mat" / "results.mat")
+    assert set(a) == set(b) and all(np.array_equal(a[k], b[k]) for k in a)
+    s = json.loads((tmp_path / "mat" / "summary.json").read_text())
+    assert s["final_speed_m_s"] == json.loads((tmp_path / "both" / "summary.json").read_text())["final_speed_m_s"]
+
+
 def test_step_by_step_api(fmu_dir):
     m = Master(default_system(fmu_dir, rigid_rail=True, stop_time=1.0))
     try:
