@@ -744,22 +744,54 @@ def _read_body(f, dtype, mrows, ncols) -> np.ndarray:
     return data.reshape((ncols, mrows)).T
 
 
-def _read_rows_streamed(f, dtype, mrows, ncols, rows, chunk: int = 4096) -> np.ndarray:
-    """Rows ``rows`` of a (mrows x ncols) column-major matrix, read ``chunk`` columns at a
-    time (memory: the rows kept plus one chunk, not the matrix)."""
-    out = np.empty((len(rows), ncols))
+class _Preamble:
+    """The matrices of a result file before ``data_2`` (names, dataInfo, data_1), and the
+    header of ``data_2`` (None if the file has none), with the file positioned at its data."""
+
+    def __init__(self, f):
+        self.mats = {}
+        self.data2 = None
+        while True:
+            head = _read_header(f)
+            if head is None:
+                break
+            if head[0] == "data_2":
+                self.data2 = head
+                break
+            self.mats[head[0]] = _read_body(f, *head[1:])
+        aclass = ["".join(map(chr, row)).rstrip() for row in self.mats["Aclass"]]
+        self.trans = len(aclass) > 3 and aclass[3] == "binTrans"
+        self.names = _mat_strings(self.mats["name"], self.trans)
+        info = self.mats["dataInfo"]
+        self.info = info if self.trans else info.T          # (4, n)
+
+    def trajectories(self, wanted) -> list[tuple[str, int, float]]:
+        """(name, row in data_2, sign) of the wanted trajectories, time first."""
+        sel = []
+        for i, n in enumerate(self.names):
+            blk, col = int(self.info[0, i]), int(self.info[1, i])
+            if n in wanted and blk in (0, 2):
+                sel.append((n, 0 if blk == 0 else abs(col) - 1, -1.0 if (blk == 2 and col < 0) else 1.0))
+        sel.sort(key=lambda x: x[0] != "time")
+        return sel
+
+
+def _data2_blocks(f, head, rows: np.ndarray, chunk: int):
+    """Rows ``rows`` of binTrans ``data_2`` (one column per time point), ``chunk`` time
+    points at a time, as (k, len(rows)) arrays; stops at a truncated end (whole time
+    points only)."""
+    _, dtype, mrows, ncols = head
     done = 0
     while done < ncols:
         k = min(chunk, ncols - done)
         raw = f.read(k * mrows * dtype.itemsize)
-        got = len(raw) // (mrows * dtype.itemsize)   # whole columns only (a truncated file)
-        if got:
-            block = np.frombuffer(raw, dtype=dtype, count=got * mrows).reshape(got, mrows)
-            out[:, done:done + got] = block[:, rows].T
+        got = len(raw) // (mrows * dtype.itemsize)
+        if got == 0:
+            return
+        yield np.frombuffer(raw, dtype=dtype, count=got * mrows).reshape(got, mrows)[:, rows]
         done += got
         if got < k:
-            return out[:, :done]
-    return out
+            return
 
 
 def iter_mat_trajectories(path: str | Path, columns, chunk: int = 20000):
@@ -767,39 +799,18 @@ def iter_mat_trajectories(path: str | Path, columns, chunk: int = 20000):
     result file, ``chunk`` time points at a time: yields (names, block), block shaped
     (k, len(names)). Constants are not included. Memory: one chunk."""
     wanted = _Predicate(columns) if callable(columns) else set(columns) | {"time"}
-    mats = {}
     with open(path, "rb") as f:
-        while True:
-            head = _read_header(f)
-            if head is None:
-                return
-            name, dtype, mrows, ncols = head
-            if name == "data_2":
-                break
-            mats[name] = _read_body(f, dtype, mrows, ncols)
-        aclass = ["".join(map(chr, row)).rstrip() for row in mats["Aclass"]]
-        if not (len(aclass) > 3 and aclass[3] == "binTrans"):
+        pre = _Preamble(f)
+        if not pre.trans:
             raise ValueError(f"{path}: not a binTrans result file")
-        names = _mat_strings(mats["name"], True)
-        info = mats["dataInfo"]
-        sel = [(n, int(info[0, i]), int(info[1, i])) for i, n in enumerate(names)
-               if n in wanted and int(info[0, i]) in (0, 2)]
-        sel.sort(key=lambda x: x[1] != 0)                       # time first
-        rows = np.array([abs(c) - 1 if b == 2 else 0 for _, b, c in sel], dtype=np.intp)
-        signs = np.array([-1.0 if (b == 2 and c < 0) else 1.0 for _, b, c in sel])
-        out_names = [n for n, _, _ in sel]
-        done = 0
-        while done < ncols:
-            k = min(chunk, ncols - done)
-            raw = f.read(k * mrows * dtype.itemsize)
-            got = len(raw) // (mrows * dtype.itemsize)
-            if got == 0:
-                return
-            block = np.frombuffer(raw, dtype=dtype, count=got * mrows).reshape(got, mrows)
-            yield out_names, block[:, rows] * signs
-            done += got
-            if got < k:
-                return
+        if pre.data2 is None:
+            return
+        sel = pre.trajectories(wanted)
+        rows = np.array([r for _, r, _ in sel], dtype=np.intp)
+        signs = np.array([sg for _, _, sg in sel])
+        names = [n for n, _, _ in sel]
+        for block in _data2_blocks(f, pre.data2, rows, chunk):
+            yield names, block * signs
 
 
 def read_mat(path: str | Path, columns=None) -> dict[str, np.ndarray]:
@@ -816,51 +827,32 @@ def read_mat(path: str | Path, columns=None) -> dict[str, np.ndarray]:
         wanted = _Predicate(columns)
     else:
         wanted = set(columns) | {"time"}
-    mats = {}
-    streamed = {}
-    names = info = None
-    trans = False
-    with open(path, "rb") as f:
-        while True:
-            head = _read_header(f)
-            if head is None:
-                break
-            name, dtype, mrows, ncols = head
-            if name == "data_2" and wanted is not None and trans and names is not None:
-                rows = sorted({int(abs(info[1, i])) - 1 for i, n in enumerate(names)
-                               if n in wanted and int(info[0, i]) in (0, 2)} | {0})
-                streamed = dict(zip(rows, _read_rows_streamed(f, dtype, mrows, ncols, rows)))
-                continue
-            mats[name] = _read_body(f, dtype, mrows, ncols)
-            if name == "Aclass":
-                aclass = ["".join(map(chr, row)).rstrip() for row in mats["Aclass"]]
-                trans = len(aclass) > 3 and aclass[3] == "binTrans"
-            elif name in ("name", "dataInfo") and "name" in mats and "dataInfo" in mats:
-                names = _mat_strings(mats["name"], trans)
-                info = mats["dataInfo"] if trans else mats["dataInfo"].T   # (4, n)
-    if names is None:
-        names = _mat_strings(mats["name"], trans)
-        info = mats["dataInfo"] if trans else mats["dataInfo"].T
-    blocks = {}
-    for b in (1, 2):
-        if f"data_{b}" in mats:
-            d = mats[f"data_{b}"]
-            blocks[b] = d if trans else d.T      # rows = variables, columns = times
-
-    def row_of(blk, r):
-        if blk == 2 and streamed:
-            return streamed[r]
-        return blocks[blk][r]
-
     out = {}
-    for i, n in enumerate(names):
-        if wanted is not None and n not in wanted:
+    with open(path, "rb") as f:
+        pre = _Preamble(f)
+        blocks = {}
+        if "data_1" in pre.mats:
+            blocks[1] = pre.mats["data_1"] if pre.trans else pre.mats["data_1"].T
+        if pre.data2 is not None and wanted is not None and pre.trans:
+            sel = pre.trajectories(wanted)
+            rows = np.array([r for _, r, _ in sel], dtype=np.intp)
+            parts = list(_data2_blocks(f, pre.data2, rows, 4096))
+            data = np.concatenate(parts) if parts else np.empty((0, len(sel)))
+            for j, (n, _, sign) in enumerate(sel):
+                out[n] = data[:, j] * sign
+        elif pre.data2 is not None:
+            d = _read_body(f, *pre.data2[1:])
+            blocks[2] = d if pre.trans else d.T      # rows = variables, columns = times
+    for i, n in enumerate(pre.names):
+        if n in out or (wanted is not None and n not in wanted):
             continue
-        blk, col = int(info[0, i]), int(info[1, i])
+        blk, col = int(pre.info[0, i]), int(pre.info[1, i])
         if blk == 0:
-            out[n] = (row_of(2, 0) if (2 in blocks or streamed) else blocks[1][0]).copy()
+            out[n] = (blocks[2][0] if 2 in blocks else blocks[1][0]).copy()
             continue
-        row = row_of(blk, abs(col) - 1) * (1.0 if col > 0 else -1.0)
+        if blk not in blocks:
+            continue
+        row = blocks[blk][abs(col) - 1] * (1.0 if col > 0 else -1.0)
         out[n] = row.copy() if blk == 2 else np.asarray(row[0])
     return out
 

@@ -403,23 +403,29 @@ class {ident}(Fmi2Slave):
 '''
 
 
-@pytest.fixture(scope="module")
-def null_fmu(tmp_path_factory):
-    """A pythonfmu-built no-op FMU, with pythonfmu's binary and with ours."""
+def _build_slave_fmu(tmp_path_factory, prefix: str, source: str):
+    """A pythonfmu-built FMU of the slave script ``source`` (``{ident}`` formatted in),
+    and the same FMU with our binary: (ident, folder, pythonfmu's FMU, ours)."""
     from pythonfmu.builder import FmuBuilder
 
-    ident = f"native_null_{os.getpid()}"
-    d = tmp_path_factory.mktemp("null_fmu")
+    ident = f"{prefix}_{os.getpid()}"
+    d = tmp_path_factory.mktemp(prefix)
     script = d / "src" / f"{ident}.py"
     script.parent.mkdir()
-    script.write_text(NULL_SLAVE.format(ident=ident))
+    script.write_text(source.format(ident=ident))
     saved_path = list(sys.path)
     try:
         ref = FmuBuilder.build_FMU(script, dest=d / "ref")
     finally:
         sys.path[:] = saved_path
         sys.modules.pop(ident, None)
-    ours = install_into_fmu(ref, ident, d / "ours" / f"{ident}.fmu")
+    return ident, d, ref, install_into_fmu(ref, ident, d / "ours" / f"{ident}.fmu")
+
+
+@pytest.fixture(scope="module")
+def null_fmu(tmp_path_factory):
+    """A pythonfmu-built no-op FMU, with pythonfmu's binary and with ours."""
+    ident, d, ref, ours = _build_slave_fmu(tmp_path_factory, "native_null", NULL_SLAVE)
     md = read_model_description(str(ref))
     return SimpleNamespace(ident=ident, ref=Path(ref), ours=ours, md=md, dir=d,
                            inputs=[v.valueReference for v in md.modelVariables if v.causality == "input"],
@@ -772,20 +778,7 @@ P_VR, K_VR, U_VRS, Y_VRS, N_VARS = 0, 1, [3, 4, 5, 6], [7, 8, 9], 10
 @pytest.fixture(scope="module")
 def probe_fmu(tmp_path_factory):
     """A pythonfmu-built FMU of an ArraySlave subclass, with our binary."""
-    from pythonfmu.builder import FmuBuilder
-
-    ident = f"native_probe_{os.getpid()}"
-    d = tmp_path_factory.mktemp("probe_fmu")
-    script = d / "src" / f"{ident}.py"
-    script.parent.mkdir()
-    script.write_text(PROBE_SLAVE.format(ident=ident))
-    saved_path = list(sys.path)
-    try:
-        ref = FmuBuilder.build_FMU(script, dest=d / "ref")
-    finally:
-        sys.path[:] = saved_path
-        sys.modules.pop(ident, None)
-    ours = install_into_fmu(ref, ident, d / "ours" / f"{ident}.fmu")
+    ident, d, ref, ours = _build_slave_fmu(tmp_path_factory, "native_probe", PROBE_SLAVE)
     md = read_model_description(str(ours))
     assert [v.valueReference for v in md.modelVariables if v.causality == "input"] == U_VRS
     return SimpleNamespace(ident=ident, path=ours, md=md, unzipped=Path(extract(str(ours), str(d / "x"))))
