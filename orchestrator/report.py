@@ -251,7 +251,8 @@ def _plot_time(ax, t, data, cols, scale, unit, title):
     ax.set_title(title)
     ax.grid(True, alpha=0.3)
     if len(cols) > 1:
-        ax.legend(fontsize=7, ncol=min(4, len(cols)), loc="best")
+        # a fixed place: loc="best" tests the legend against every point (2 s for 13 figures)
+        ax.legend(fontsize=7, ncol=min(4, len(cols)), loc="upper right")
 
 
 def _stft(ax, fig, t, x, fm, title):
