@@ -73,7 +73,7 @@ def test_wrong_shapes(model):
 
 @pytest.mark.parametrize("name, value", [
     ("rail.youngs_modulus", -2e11), ("rail.mass_per_length", 0.0),
-    ("rail.number_of_modes", 0), ("rail.number_of_modes", 12.5),
+    ("rail.number_of_modes", -1), ("rail.number_of_modes", 12.5), ("rail.max_mode_frequency", 0.0),
     ("fastener.stiffness", math.nan), ("fastener.damping", -1.0),
     ("slab.length", 0.0), ("slab.number_of_elastic_modes", -1),
     ("track.length", -72.0), ("solver.safety_factor", 0.0), ("solver.safety_factor", 1.5),

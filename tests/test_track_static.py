@@ -68,3 +68,20 @@ def test_static_convergence_with_rail_modes():
     assert default[2] == pytest.approx(ref[2], rel=0.005)
     assert default[3] == pytest.approx(ref[3], rel=0.02)
     assert rows[0][2] < 0.95 * ref[2]  # 40 modes (f_max 160 Hz) are far too few
+
+
+def test_rail_modes_follow_the_calculation_length():
+    """rail.number_of_modes = 0 (the default): as many modes as rail.max_mode_frequency
+    needs on track.length, so a longer rail stays resolved (160 modes at the default
+    72 m: 2.56 kHz; 160 modes on 288 m would reach only 160 Hz and the vehicle's static
+    equilibrium on that track did not converge)."""
+    from fmus.track.model import rail_modes_for
+
+    m = TrackModel({"irregularity.kind": 0})
+    assert m.n_rail == 160 and m.rail_max_frequency >= 2560.0
+    for length in (50.0, 72.0, 180.0, 288.0, 1000.0):
+        n = rail_modes_for(m.ei_rail, m.m_rail, length, 2560.0)
+        f_n = (n * math.pi / length) ** 2 * math.sqrt(m.ei_rail / m.m_rail) / (2 * math.pi)
+        f_less = ((n - 1) * math.pi / length) ** 2 * math.sqrt(m.ei_rail / m.m_rail) / (2 * math.pi)
+        assert f_n >= 2560.0 > f_less, length
+    assert TrackModel({"irregularity.kind": 0, "rail.number_of_modes": 120}).n_rail == 120

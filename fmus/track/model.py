@@ -54,6 +54,13 @@ class TrackInputError(ValueError):
 # --------------------------------------------------------------------------------------
 # helpers
 # --------------------------------------------------------------------------------------
+def rail_modes_for(ei: float, m: float, length: float, f_max: float) -> int:
+    """The fewest simply supported rail modes whose highest, (N pi / l)^2 sqrt(EI/m) / 2 pi,
+    reaches ``f_max`` [Hz] on a rail of ``length`` [m] (EI [N m2], m [kg/m])."""
+    k = math.sqrt(2.0 * math.pi * f_max / math.sqrt(ei / m))       # wavenumber [rad/m]
+    return max(1, int(math.ceil(k * length / math.pi - 1e-9)))
+
+
 def free_free_roots(n: int) -> np.ndarray:
     """beta_n L of the free-free beam, cos(x) cosh(x) = 1 (4.73004, 7.85320, ...)."""
     out = []
@@ -174,7 +181,8 @@ class TrackModel:
         self.margin = float(p["track.end_margin"])
         self.ei_rail = p["rail.youngs_modulus"] * p["rail.second_moment_of_area"]
         self.m_rail = float(p["rail.mass_per_length"])
-        self.n_rail = int(p["rail.number_of_modes"])
+        self.n_rail = int(p["rail.number_of_modes"]) or rail_modes_for(
+            self.ei_rail, self.m_rail, self.length, float(p["rail.max_mode_frequency"]))
         k = np.arange(1, self.n_rail + 1)
         self.rail_scale = math.sqrt(2.0 / (self.m_rail * self.length))
         self.rail_wavenumbers = k * math.pi / self.length

@@ -37,12 +37,18 @@ TRACK_PARAMETERS: tuple[Parameter, ...] = (
     positive("rail.second_moment_of_area", 3.217e-5, "m4",
              "Rail second moment of area about y axis", "I_y"),
     positive("rail.mass_per_length", 60.64, "kg/m", "Rail mass per unit length", "m_r"),
-    Parameter("rail.number_of_modes", 160, "1",
-              "Number of simply supported rail modes kept in the modal superposition",
-              "N_r", source="chosen: highest rail mode 2.56 kHz for the default 72 m length "
-              "(beyond the 0.9 kHz mesh frequency, the 1.44 kHz pinned-pinned resonance and the "
-              "2.5 kHz top of the checked band); see docs/track.md", min=1, max=5000,
+    Parameter("rail.number_of_modes", 0, "1",
+              "Number of simply supported rail modes kept in the modal superposition; 0 = as "
+              "many as rail.max_mode_frequency needs on track.length (160 for the default 72 m)",
+              "N_r", source="chosen: automatic, so that a longer calculation length keeps the "
+              "rail resolved (see rail.max_mode_frequency; docs/track.md)", min=0, max=5000,
               kind="integer"),
+    positive("rail.max_mode_frequency", 2560.0, "Hz",
+             "With rail.number_of_modes = 0: the highest rail mode kept, f_N = (N pi / l)^2 "
+             "sqrt(EI/m_r) / (2 pi) >= this", "f_r,max",
+             source="chosen: beyond the 0.9 kHz mesh frequency at the end of the 7 s run, the "
+             "1.44 kHz pinned-pinned resonance and the 2.5 kHz top of the checked band; static "
+             "point compliance converged to 0.5 % (docs/track.md)", max=20000.0),
     # --- fasteners (Table 3 + spacing) ----------------------------------------------
     positive("fastener.stiffness", 6.5e7, "N/m", "Fastener stiffness in vertical direction", "K_f"),
     nonnegative("fastener.damping", 7.5e4, "N.s/m", "Fastener damping coefficient in vertical "
