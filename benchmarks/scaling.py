@@ -15,9 +15,11 @@ the statistics) and of the recorder's writer process.
 The default scenario's car leaves the default 72 m calculation length after about 7 s at
 full traction, so the runs in simulated time and the memory runs use a slow start that
 stays on the track: ``traction.command`` = 0.05 (5 % of the tractive effort, about
-4 m/s after 60 s, 120 m travelled) on ``track.length`` = 180 m (the same system for every
-stop time, so each step costs the same). The sweeps over modes and length run the default
-scenario for ``--sweep-time`` seconds, the other parameter at its default (160 modes, 72 m).
+4 m/s after 60 s, 120 m travelled) on ``track.length`` = 180 m with 160 rail modes (as
+first measured; the automatic count for 180 m is 400; the same system for every stop time,
+so each step costs the same). The sweeps over modes and length run the default scenario
+for ``--sweep-time`` seconds: modes on the default 72 m, lengths with the automatic mode
+count (``rail.number_of_modes`` = 0: 2.56 kHz on every length, 160 modes at 72 m).
 """
 from __future__ import annotations
 
@@ -48,7 +50,7 @@ out.update(rss_run_mb=rss_run, rss_writer_mb=rss_writer)
 print("RESULT " + json.dumps(out))
 '''
 
-SLOW_START = {"command": 0.05, "track": {"track.length": 180.0}}
+SLOW_START = {"command": 0.05, "track": {"track.length": 180.0, "rail.number_of_modes": 160}}
 
 
 def run(fmu_dir: Path, out: Path, stop: float, command: float = 1.0, track: dict | None = None) -> dict:
@@ -149,7 +151,8 @@ def main(argv=None) -> int:
                 print(f"running {L:g} m ...", file=sys.stderr, flush=True)
                 rows.append((f"{L:g} m", a.sweep_time, run(fmu_dir, work / f"l{L:g}", a.sweep_time,
                                                            track={"track.length": L})))
-            table("Wall time against track.length (160 rail modes)", "track.length", rows)
+            table("Wall time against track.length (automatic rail modes: 2.56 kHz on every length)",
+                  "track.length", rows)
         if "memory" not in skip:
             rows = []
             for t in (a.short, a.long):
