@@ -171,7 +171,9 @@ def run_reference(out_dir: str | Path, *, stop_time: float = 7.0, exchange_step:
     ref.initialize()
     wall_init = _time.perf_counter() - wall0
     # rows are offered only at the recorded steps (decimation done here, not by the recorder)
-    recorder = ResultRecorder(out_dir, ref.columns, None, 1, csv=csv, mat=mat, constants=ref.constants())
+    # the files are written by a writer process on the other core where there is one
+    recorder = ResultRecorder(out_dir, ref.columns, None, 1, csv=csv, mat=mat, constants=ref.constants(),
+                              background=None)
     recorder.record(0.0, ref.row())
     bar = _progress_bar(n_steps, progress, stop_time, h)
     chunk = max(1, n_steps // 200)
