@@ -1103,14 +1103,35 @@ class Master:
         ct, ch = ctypes.c_double(t0), ctypes.c_double(h)       # doStep's arguments
         no_set_prior = ctypes.c_int(1)
 
+        progress = [0, False]          # steps completed by every FMU, an FMU call failed
+
         def fail(inst, what, status, t_at, n, t):
             self.time = t
             self._steps_done = n
+            progress[1] = True
             self._fail(inst, what, FMICallException(function=what, status=status), t_at)
 
         # a last step of length <= 0 is not taken (as in _run_generic)
         n_run = n_steps if h_last > 0.0 else last
-        n = 0
+        try:
+            self._fast_steps(n_run, chunk, t0, h, last, h_last, ct, ch, no_set_prior, jacobi, steps, take, g,
+                             row_idx, row, record, recorder, bar, fail, progress, self.stop_time)
+        except BaseException:
+            if not progress[1]:        # e.g. the recording failed: the state the steps reached
+                done = progress[0]
+                self._steps_done = done
+                self.time = self.stop_time if done == n_steps else t0 + done * h
+            raise
+        # the state step() would have left (the prev outputs are not kept: extrapolation 0)
+        self._steps_done = n_run
+        self.time = self.stop_time if n_run == n_steps else t0 + n_run * h
+        self._have_prev = n_run > 0
+        self._h_prev = (h_last if n_run == n_steps else h) if n_run else None
+
+    @staticmethod
+    def _fast_steps(n_run, chunk, t0, h, last, h_last, ct, ch, no_set_prior, jacobi, steps, take, g,
+                    row_idx, row, record, recorder, bar, fail, progress, stop_time) -> None:
+        """The loop of :meth:`_run_fast` (``progress[0]``: steps every FMU completed)."""
         for c0 in range(0, n_run, chunk):
             for n in range(c0, min(c0 + chunk, n_run)):
                 t = t0 + n * h
@@ -1157,19 +1178,15 @@ class Master:
                             st = get_f(c, out_vrs, cn_out, out_buf)
                             if st > 1:
                                 fail(inst, "fmi2GetReal", st, t + hn, n, t)
+                progress[0] = n + 1
                 if row_idx is not None:
                     take(g, row_idx, out=row, mode="clip")
                 if n < last:
                     record(t0 + (n + 1) * h if hn == h else t + hn, row)
                 else:
-                    recorder.force(self.stop_time, row)
+                    recorder.force(stop_time, row)
             if bar is not None:
                 bar.update(min(c0 + chunk, n_run) - c0)
-        # the state step() would have left (the prev outputs are not kept: extrapolation 0)
-        self._steps_done = n_run
-        self.time = self.stop_time if n_run == n_steps else t0 + n_run * h
-        self._have_prev = n_run > 0
-        self._h_prev = (h_last if n_run == n_steps else h) if n_run else None
 
     def _descriptions(self):
         descs = []

@@ -283,8 +283,18 @@ class ResultRecorder:
             self._disk_time = None
             self._disk_sizes = (state["csv_size"], state["mat"]["size"] if mat else 0)
             self._state = state
-            writer.begin(state)
-            writer.mark(self._seq, self._slot, 0)
+            try:
+                writer.begin(state)
+                writer.mark(self._seq, self._slot, 0)
+            except WriterFailed:           # gone before the first row: record in this process
+                writer.abandon()
+                self._writer = self._rows = self._blocks = None
+                if csv:
+                    self._csv = open(self.csv_path, "a", newline="\n", encoding="utf-8")
+                if mat:
+                    self._mat = MatResultWriter.resume(state["mat"], 0, None, state["mat"]["size"])
+                self._buf = np.empty((self.block_rows, self.ncols))
+                self._heads, self._tails = self._views(self._buf)
 
     # -- rows -------------------------------------------------------------------------------
     def record(self, time: float, values) -> None:
@@ -425,12 +435,13 @@ class ResultRecorder:
         w = self._writer
         try:
             if self._n:
-                self._last_time = float(self._buf[self._n - 1, 0])
-                self._inflight.append((self._seq, self._slot, self._n))
-                self.rows_written += self._n
-                w.send_block(self._seq, self._slot, self._n)
-                self._n = 0
+                n = self._n
+                self._last_time = float(self._buf[n - 1, 0])
+                self._inflight.append((self._seq, self._slot, n))
+                self.rows_written += n
+                self._n = 0        # in _inflight now: a failure below must not write it twice
                 self._seq += 1
+                w.send_block(self._seq - 1, self._slot, n)
             w.send_close()
             while self._inflight:
                 self._collect(wait=True)
@@ -794,11 +805,23 @@ def _data2_blocks(f, head, rows: np.ndarray, chunk: int):
             return
 
 
+def read_mat_constants(path: str | Path) -> dict[str, float]:
+    """The constants (``data_1``) of a result file by name, without reading the trajectories."""
+    with open(path, "rb") as f:
+        pre = _Preamble(f)
+    d1 = pre.mats.get("data_1")
+    if d1 is None:
+        return {}
+    d1 = d1 if pre.trans else d1.T
+    return {n: float(d1[abs(int(pre.info[1, i])) - 1, 0]) * (1.0 if int(pre.info[1, i]) > 0 else -1.0)
+            for i, n in enumerate(pre.names) if int(pre.info[0, i]) == 1}
+
+
 def iter_mat_trajectories(path: str | Path, columns, chunk: int = 20000):
     """The trajectories ``columns`` (names or a predicate; time first) of a binTrans
     result file, ``chunk`` time points at a time: yields (names, block), block shaped
     (k, len(names)). Constants are not included. Memory: one chunk."""
-    wanted = _Predicate(columns) if callable(columns) else set(columns) | {"time"}
+    wanted = _wanted(columns)
     with open(path, "rb") as f:
         pre = _Preamble(f)
         if not pre.trans:
@@ -821,12 +844,7 @@ def read_mat(path: str | Path, columns=None) -> dict[str, np.ndarray]:
     ``time``; unknown names are left out. In a binTrans file the trajectories are then read
     block by block, so memory stays that of the columns asked for, whatever the file's
     size."""
-    if columns is None:
-        wanted = None
-    elif callable(columns):
-        wanted = _Predicate(columns)
-    else:
-        wanted = set(columns) | {"time"}
+    wanted = None if columns is None else _wanted(columns)
     out = {}
     with open(path, "rb") as f:
         pre = _Preamble(f)
@@ -855,6 +873,15 @@ def read_mat(path: str | Path, columns=None) -> dict[str, np.ndarray]:
         row = blocks[blk][abs(col) - 1] * (1.0 if col > 0 else -1.0)
         out[n] = row.copy() if blk == 2 else np.asarray(row[0])
     return out
+
+
+def _wanted(columns):
+    """``columns`` (names, or a predicate on the name) as a container with ``time`` in it."""
+    if callable(columns):
+        return _Predicate(columns)
+    if isinstance(columns, (str, bytes)):
+        raise TypeError(f"columns: a collection of names or a predicate, not the string {columns!r}")
+    return set(columns) | {"time"}
 
 
 class _Predicate:

@@ -165,10 +165,9 @@ class _RunningStats:
 def summarize_file(path: str | Path, run_summary: dict | None = None) -> dict:
     """:func:`summarize` of a ``results.mat`` file, read block by block (memory does not
     grow with the run's length)."""
-    from .recording import iter_mat_trajectories, read_mat
+    from .recording import iter_mat_trajectories, read_mat_constants
 
-    consts = {k: v for k, v in read_mat(path, columns=lambda n: n.endswith(("gear.gear_teeth", "wheel.radius"))).items()
-              if np.ndim(v) == 0}
+    consts = {k: np.asarray(v) for k, v in read_mat_constants(path).items()}
     stats: dict = {}
     cols_of: dict = {}
     t_first = t_last = None

@@ -112,6 +112,10 @@ def test_read_mat_columns_streamed_equal_the_full_read(tmp_path):
     for k in part:
         assert np.array_equal(part[k], full[k])
     assert np.array_equal(part["a.x5"], vals[:, 5])
+    with pytest.raises(TypeError, match="not the string 'a.x5'"):
+        read_mat(tmp_path / "r.mat", columns="a.x5")       # one name is not a collection of names
+    from orchestrator.recording import read_mat_constants
+    assert read_mat_constants(tmp_path / "r.mat") == {"a.c": 2.5}
     pred = read_mat(tmp_path / "r.mat", columns=lambda n: n.endswith("x3"))
     assert sorted(pred) == ["a.x3", "time"] and np.array_equal(pred["a.x3"], vals[:, 3])
     raw = (tmp_path / "r.mat").read_bytes()

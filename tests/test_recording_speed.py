@@ -103,6 +103,48 @@ def test_writer_killed_mid_run_fails_clearly_and_keeps_every_row(tmp_path):
     assert np.array_equal(mat["time"], np.arange(30) * 1e-3)
 
 
+@needs_writer
+def test_writer_killed_before_close_keeps_every_row_once(tmp_path):
+    """The writer dies while the last, partly filled block is still in the main process:
+    close() fails clearly and every row is on disk exactly once."""
+    data = _rows(25, 3, seed=2)
+    rec = ResultRecorder(tmp_path, ["a.x", "a.y", "b.z"], block_rows=10, background=True)
+    for i in range(25):
+        rec.record(i * 1e-3, data[i])
+    rec._writer.proc.kill()
+    rec._writer.proc.wait()
+    with pytest.raises(RecordingError) as info:
+        rec.close()
+    assert "the 25 rows recorded (up to t = 0.024 s) were written by the main process" in str(info.value)
+    csv, mat = read_csv(tmp_path / "results.csv"), read_mat(tmp_path / "results.mat")
+    assert np.array_equal(mat["time"], np.arange(25) * 1e-3) and np.array_equal(csv["time"], mat["time"])
+    for j, c in enumerate(["a.x", "a.y", "b.z"]):
+        assert np.array_equal(csv[c], data[:, j], equal_nan=True)
+        assert np.array_equal(mat[c], data[:, j], equal_nan=True)
+
+
+@needs_writer
+def test_writer_lost_before_the_first_row_records_in_this_process(tmp_path, monkeypatch):
+    """A writer that is gone when the recorder hands it the files: the rows are written by
+    this process instead, the files as the inline recorder's."""
+    from orchestrator import recording
+
+    def begin_fails(self, state):
+        raise recording.WriterFailed("the writer process exited before it started")
+    monkeypatch.setattr(recording.WriterProcess, "begin", begin_fails)
+    data = _rows(25, 3, seed=4)
+    rec = ResultRecorder(tmp_path / "bg", ["a.x", "a.y", "b.z"], block_rows=10, background=True)
+    assert not rec.background
+    inline = ResultRecorder(tmp_path / "in", ["a.x", "a.y", "b.z"], block_rows=10, background=False)
+    for i in range(25):
+        rec.record(i * 1e-3, data[i])
+        inline.record(i * 1e-3, data[i])
+    rec.close()
+    inline.close()
+    for f in ("results.csv", "results.mat"):
+        assert (tmp_path / "bg" / f).read_bytes() == (tmp_path / "in" / f).read_bytes(), f
+
+
 _DYING = textwrap.dedent("""
     import os, sys
     import numpy as np
@@ -201,6 +243,9 @@ def test_master_run_with_the_writer_killed_fails_and_keeps_the_rows(fmu_dir, tmp
     assert "the 2000 rows recorded (up to t = 0.1999 s) were written by the main process" in msg
     summary = json.loads((out / "summary.json").read_text())
     assert summary["status"] == "failed" and msg.startswith(summary["error"]) and str(out) in msg
+    # the progress the steps had reached when the recording failed: the first full block
+    # (the rows of t = 0 ... 0.1999 s) is handed over after the step to 0.1999 s
+    assert summary["macro_steps"] == 1999 and summary["simulated_time_s"] == pytest.approx(0.1999)
     csv, mat = read_csv(out / "results.csv"), read_mat(out / "results.mat")
     for c in ("time", "vehicle.vehicle.speed", "traction.motor1.torque"):
         assert np.array_equal(csv[c], clean[c][:2000]) and np.array_equal(mat[c], clean[c][:2000])

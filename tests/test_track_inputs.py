@@ -117,3 +117,12 @@ def test_docs_parameter_table_is_current():
     from fmus.common.parameters import markdown_table
     doc = (Path(__file__).resolve().parents[1] / "docs" / "track.md").read_text()
     assert markdown_table(TRACK_PARAMETERS) in doc
+
+
+def test_automatic_rail_modes_are_capped_with_a_clear_error():
+    """rail.number_of_modes = 0 on a very long track would need more modes than the model
+    takes (dense eigenproblems at initialization): refused naming the frequency and length."""
+    with pytest.raises(ParameterError) as info:
+        TrackModel({"track.length": 3000.0})
+    msg = str(info.value)
+    assert "rail.max_mode_frequency" in msg and "3000 m" in msg and "at most 5000" in msg

@@ -131,10 +131,12 @@ def test_disk_cache_returns_the_computed_tables(tmp_path, monkeypatch):
     assert first.internal_step == second.internal_step
     files = sorted((tmp_path / "track-local-model").glob("*.npz"))
     assert len(files) == 1
-    files[0].write_bytes(b"not a npz file")
-    third = TrackModel({"irregularity.kind": 0})
-    assert not third.local_model_cached
-    assert np.array_equal(third.local_model_mass, first.local_model_mass)
+    for damaged in (b"not a npz file", files[0].read_bytes()[:len(files[0].read_bytes()) // 2]):
+        files[0].write_bytes(damaged)                    # garbage, then a file cut in half
+        third = TrackModel({"irregularity.kind": 0})
+        assert not third.local_model_cached
+        assert np.array_equal(third.local_model_mass, first.local_model_mass)
+    assert not list((tmp_path / "track-local-model").glob("*.tmp"))
     stiffer = TrackModel({"irregularity.kind": 0, "fastener.stiffness": 1.3e8})
     assert not stiffer.local_model_cached
     assert np.all(stiffer.local_model_stiffness > first.local_model_stiffness)

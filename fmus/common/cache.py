@@ -15,6 +15,7 @@ from __future__ import annotations
 import hashlib
 import os
 import tempfile
+import zipfile
 from pathlib import Path
 from typing import Callable
 
@@ -55,9 +56,10 @@ def cached_arrays(kind: str, key: str, compute: Callable[[], dict]) -> tuple[dic
     try:
         with np.load(path, allow_pickle=False) as f:
             return {k: f[k] for k in f.files}, True
-    except (OSError, ValueError, EOFError, KeyError):
+    except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile):
         pass                                   # missing or unreadable: recompute
     data = compute()
+    tmp = None
     try:
         folder.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(dir=folder, suffix=".tmp")
@@ -65,5 +67,9 @@ def cached_arrays(kind: str, key: str, compute: Callable[[], dict]) -> tuple[dic
             np.savez(f, **data)
         os.replace(tmp, path)                  # atomic: readers never see half a file
     except OSError:
-        pass
+        if tmp is not None:                    # e.g. the disk is full: leave nothing behind
+            try:
+                os.unlink(tmp)
+            except OSError:
+                pass
     return data, False

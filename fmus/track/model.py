@@ -32,7 +32,7 @@ from ..common.stepping import is_step_change
 from . import kernels
 from .irregularity import ProfileFileError, build_profile
 from .parameters import (TRACK_PARAMETERS, TRACK_STRING_PARAMETERS, ZHAI_PHI,
-                         ZHAI_PSI, check_relations)
+                         ZHAI_PSI, check_relations, rail_modes_for)
 
 __all__ = ["TrackModel", "TrackInputError", "TRACK_PARAMETERS", "TRACK_STRING_PARAMETERS"]
 
@@ -54,13 +54,6 @@ class TrackInputError(ValueError):
 # --------------------------------------------------------------------------------------
 # helpers
 # --------------------------------------------------------------------------------------
-def rail_modes_for(ei: float, m: float, length: float, f_max: float) -> int:
-    """The fewest simply supported rail modes whose highest, (N pi / l)^2 sqrt(EI/m) / 2 pi,
-    reaches ``f_max`` [Hz] on a rail of ``length`` [m] (EI [N m2], m [kg/m])."""
-    k = math.sqrt(2.0 * math.pi * f_max / math.sqrt(ei / m))       # wavenumber [rad/m]
-    return max(1, int(math.ceil(k * length / math.pi - 1e-9)))
-
-
 def free_free_roots(n: int) -> np.ndarray:
     """beta_n L of the free-free beam, cos(x) cosh(x) = 1 (4.73004, 7.85320, ...)."""
     out = []

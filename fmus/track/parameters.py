@@ -15,6 +15,8 @@ Sources cited below:
 """
 from __future__ import annotations
 
+import math
+
 from ..common.parameters import Parameter, ParameterError, nonnegative, positive
 
 # AAR vertical profile roughness A_v by class 1..6, m^2 rad/m (MODEL_NOTES.md, cm^2 x 1e-4)
@@ -160,8 +162,26 @@ TRACK_STRING_PARAMETERS: dict[str, str] = {
 }
 
 
+#: the most rail modes the model takes (the dense eigenproblems at initialization grow as N^3)
+MAX_RAIL_MODES = 5000
+
+
+def rail_modes_for(ei: float, m: float, length: float, f_max: float) -> int:
+    """The fewest simply supported rail modes whose highest, (N pi / l)^2 sqrt(EI/m) / 2 pi,
+    reaches ``f_max`` [Hz] on a rail of ``length`` [m] (EI [N m2], m [kg/m])."""
+    k = math.sqrt(2.0 * math.pi * f_max / math.sqrt(ei / m))       # wavenumber [rad/m]
+    return max(1, int(math.ceil(k * length / math.pi - 1e-9)))
+
+
 def check_relations(v: dict) -> None:
     """Combinations that cannot work (raises :class:`ParameterError`)."""
+    if v["rail.number_of_modes"] == 0:
+        n = rail_modes_for(v["rail.youngs_modulus"] * v["rail.second_moment_of_area"],
+                           v["rail.mass_per_length"], v["track.length"], v["rail.max_mode_frequency"])
+        if n > MAX_RAIL_MODES:
+            raise ParameterError("rail.max_mode_frequency", v["rail.max_mode_frequency"],
+                                 f"needs {n} rail modes on track.length = {v['track.length']:g} m "
+                                 f"(at most {MAX_RAIL_MODES}): lower it or shorten the track")
     if v["fastener.spacing"] > v["slab.length"]:
         raise ParameterError("fastener.spacing", v["fastener.spacing"],
                              f"larger than slab.length = {v['slab.length']:g} m")
