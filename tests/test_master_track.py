@@ -154,3 +154,18 @@ def test_paper_motor_longitudinal_force_positive_in_traction(full_effort):
     late = d["time"] > 0.2
     added = {i: float(np.mean(d[f"vehicle.motor{i}.frame_force_x"][late])) - f0[i] for i in range(1, 5)}
     assert all(a > 300.0 for a in added.values()), added
+
+
+@pytest.mark.parametrize("mass", [42000.0, 60000.0])
+def test_static_equilibrium_on_the_track_for_other_car_body_masses(mass):
+    """The vehicle settles on the preloaded slab track for other car body masses (42 t used
+    to stall: a full Newton step lifted two wheels off the rail); the wheel loads then carry
+    the car's weight (two wheels per axle)."""
+    from orchestrator.reference import ReferenceSystem
+
+    ref = ReferenceSystem(vehicle_parameters={"carbody.mass": mass})
+    ref.initialize()
+    veh = ref.vehicle
+    loads = veh.static_wheel_loads
+    assert np.all(loads > 0)
+    assert 2 * loads.sum() == pytest.approx(veh.total_mass() * veh.parameters["gravity"], rel=1e-6)

@@ -301,7 +301,17 @@ class VehicleModel:
                 du = u.copy()
                 du[c] += eps
                 J[:, c] = (self._static_residual(du, idx, q, par) - r) / eps
-            u = u + np.linalg.lstsq(J, -r, rcond=None)[0]
+            step = np.linalg.lstsq(J, -r, rcond=None)[0]
+            # damped Newton: halve the step until the largest residual falls (a full step
+            # from a poor start can lift wheels off the rail, where the contact force is
+            # flat zero and Newton stalls: seen for a 42 t car body on the slab track)
+            worst = np.max(np.abs(r))
+            for _ in range(30):
+                trial = u + step
+                if np.max(np.abs(self._static_residual(trial, idx, q, par))) < worst:
+                    break
+                step *= 0.5
+            u = trial
         else:
             raise RuntimeError(f"static equilibrium did not converge (residual {np.max(np.abs(r)):.3g} N)")
         q[idx] = u
