@@ -625,17 +625,10 @@ class WriterProcess:
 
 
 def _reap_writer(proc, conns) -> None:
-    for c in conns:
-        try:
-            c.close()
-        except OSError:
-            pass
-    if proc.poll() is None:
-        try:
-            proc.wait(timeout=60.0)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+    """Finalizer of the writer: it gets 60 s to write what it holds before it is killed."""
+    from .worker import reap
+
+    reap(proc, conns, timeout=60.0)
 
 
 def _serve(fd_in: int, fd_out: int, fd_shm: int, ncols: int, block_rows: int, slots: int) -> int:

@@ -61,17 +61,10 @@ def forget_fmu_modules() -> list[str]:
     return gone
 
 
-_FAILING_TEMPLATE = '''"""A traction FMU that fails on purpose (metro-cosim tests)."""
-from pythonfmu import Fmi2Causality, Fmi2Slave, Real
-
-
-class {cls}(Fmi2Slave):
-    description = "Traction interface that raises in doStep at t >= fail_at (test)"
-
-    def __init__(self, **kwargs):
-        super().__init__(**kwargs)
-        self.fail_at = {fail_at!r}
-        self.command = 1.0
+#: the traction interface (INTERFACE.md) of the test FMUs, for the body of an
+#: ``__init__`` (``{interface}`` in a slave template): inputs motorI.rotor_speed and
+#: command, outputs motorI.torque = 100 N m
+TRACTION_INTERFACE_VARIABLES = '''        self.command = 1.0
         for i in range(1, 5):
             setattr(self, "w%d" % i, 0.0)
             setattr(self, "t%d" % i, 100.0)
@@ -83,7 +76,19 @@ class {cls}(Fmi2Slave):
         for i in range(1, 5):
             self.register_variable(Real("motor%d.torque" % i, causality=Fmi2Causality.output,
                                         getter=(lambda i=i: getattr(self, "t%d" % i))))
+'''
 
+_FAILING_TEMPLATE = '''"""A traction FMU that fails on purpose (metro-cosim tests)."""
+from pythonfmu import Fmi2Causality, Fmi2Slave, Real
+
+
+class {cls}(Fmi2Slave):
+    description = "Traction interface that raises in doStep at t >= fail_at (test)"
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.fail_at = {fail_at!r}
+{interface}
     def do_step(self, current_time, step_size):
         if current_time + step_size >= self.fail_at - 1e-12:
             raise RuntimeError("{message}")
@@ -100,7 +105,8 @@ def build_failing_traction_fmu(path: str | Path, fail_at: float = 0.02) -> Path:
     cls = f"failing_traction_{uuid.uuid4().hex[:10]}"
     with tempfile.TemporaryDirectory(prefix="metro_failing_") as tmp:
         script = Path(tmp) / f"{cls}.py"
-        script.write_text(_FAILING_TEMPLATE.format(cls=cls, fail_at=float(fail_at), message=FAILURE_MESSAGE))
+        script.write_text(_FAILING_TEMPLATE.format(cls=cls, fail_at=float(fail_at), message=FAILURE_MESSAGE,
+                                                   interface=TRACTION_INTERFACE_VARIABLES))
         built = FmuBuilder.build_FMU(script, dest=tmp)
         shutil.move(str(built), path)
     return path

@@ -114,8 +114,9 @@ def _last_line(path: Path | None, limit: int = 200) -> str:
     return (fatal or useful or lines)[-1][:limit]
 
 
-def _reap(proc: subprocess.Popen, conns: list) -> None:
-    """Finalizer: close the pipes, kill the worker if it is still running, wait for it."""
+def reap(proc: subprocess.Popen, conns: list, timeout: float | None = None) -> None:
+    """Finalizer of a child process (an FMU worker, the results writer): close the pipes,
+    wait ``timeout`` s (default CLOSE_TIMEOUT) for it to exit, then kill it."""
     for c in conns:
         try:
             c.close()
@@ -123,7 +124,7 @@ def _reap(proc: subprocess.Popen, conns: list) -> None:
             pass
     if proc.poll() is None:
         try:
-            proc.wait(timeout=CLOSE_TIMEOUT)     # EOF on its pipe: it frees and exits
+            proc.wait(timeout=CLOSE_TIMEOUT if timeout is None else timeout)   # EOF on its pipe: it exits
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait()
@@ -167,7 +168,7 @@ class WorkerProcess:
                 out.close()
         self._tx = Connection(w1, readable=False)
         self._rx = Connection(r2, writable=False)
-        self._finalizer = weakref.finalize(self, _reap, self.proc, [self._tx, self._rx])
+        self._finalizer = weakref.finalize(self, reap, self.proc, [self._tx, self._rx])
 
     @property
     def pid(self) -> int:

@@ -20,7 +20,8 @@ from orchestrator.errors import SimulationError, SystemDefinitionError
 from orchestrator.master import Master, run_system, select_out_of_process
 from orchestrator.recording import read_csv, read_mat
 from orchestrator.system import default_system
-from orchestrator.testing import FAILURE_MESSAGE, build_failing_traction_fmu, built_fmus, forget_fmu_modules
+from orchestrator.testing import (FAILURE_MESSAGE, TRACTION_INTERFACE_VARIABLES, build_failing_traction_fmu,
+                                  built_fmus, forget_fmu_modules)
 
 H = 1e-4
 
@@ -208,19 +209,7 @@ class {cls}(Fmi2Slave):
                                     variability=Fmi2Variability.tunable))
         self.register_variable(Integer("mode", causality=Fmi2Causality.parameter,
                                        variability=Fmi2Variability.tunable))
-        self.command = 1.0
-        for i in range(1, 5):
-            setattr(self, "w%d" % i, 0.0)
-            setattr(self, "t%d" % i, 100.0)
-            self.register_variable(Real("motor%d.rotor_speed" % i, causality=Fmi2Causality.input,
-                                        getter=(lambda i=i: getattr(self, "w%d" % i)),
-                                        setter=(lambda v, i=i: setattr(self, "w%d" % i, v))))
-        self.register_variable(Real("command", causality=Fmi2Causality.input,
-                                    getter=lambda: self.command, setter=lambda v: setattr(self, "command", v)))
-        for i in range(1, 5):
-            self.register_variable(Real("motor%d.torque" % i, causality=Fmi2Causality.output,
-                                        getter=(lambda i=i: getattr(self, "t%d" % i))))
-
+{interface}
     def do_step(self, current_time, step_size):
         # pythonfmu passes the messages on after the call returns: warn one step ahead
         if current_time + 2 * step_size >= self.fail_at - 1e-12 > current_time + step_size:
@@ -244,7 +233,7 @@ def crash_fmu(tmp_path_factory):
     dest = tmp_path_factory.mktemp("crash")
     with tempfile.TemporaryDirectory(prefix="metro_crash_") as tmp:
         script = Path(tmp) / f"{cls}.py"
-        script.write_text(_CRASH_TEMPLATE.format(cls=cls))
+        script.write_text(_CRASH_TEMPLATE.format(cls=cls, interface=TRACTION_INTERFACE_VARIABLES))
         built = FmuBuilder.build_FMU(script, dest=tmp)
         shutil.move(str(built), dest / "crash.fmu")
     return dest / "crash.fmu"
