@@ -13,6 +13,8 @@ step through the same code.
   reply is read).
 - :class:`GaussSeidel`: the instances step one after another in the component order,
   each taking the outputs of those already stepped (at t_n+1) and the others' at t_n.
+  Consecutive instances that take nothing from each other (the track and the traction,
+  both fed by the vehicle) form a wave: out of process, a wave's workers step at once.
 
 Input extrapolation (``extrapolation``): order 0 holds the last output over the step;
 order 1 predicts it one macro step ahead, u = y_n + (y_n - y_n-1) h_n / h_n-1, which is
@@ -226,13 +228,45 @@ class Jacobi(Algorithm):
         self._end(h)
 
 
+def _waves(plans: list[_Plan]) -> list[tuple[_Plan, ...]]:
+    """``plans`` (component order) cut into waves: runs of consecutive instances none of
+    which takes an input from an earlier one of the same run. The instances of a wave see
+    the same values whether they step one after another or at once."""
+    waves: list[list[_Plan]] = []
+    for plan in plans:
+        sources = {f.source_index for f in plan.feeds}
+        if waves and not sources & {p.index for p in waves[-1]}:
+            waves[-1].append(plan)
+        else:
+            waves.append([plan])
+    return [tuple(w) for w in waves]
+
+
 class GaussSeidel(Algorithm):
-    """The instances step one after another in the component order (module docstring)."""
+    """The instances step one after another in the component order (module docstring).
+
+    Out-of-process instances that do not depend on each other within the step step at
+    once: in each wave (:func:`_waves`) every worker gets its step before any reply is
+    read, and the in-process instances of the wave step meanwhile. The values every
+    instance sees are those of the sequential order, so the results are the same."""
 
     name = "gauss-seidel"
     gauss_seidel = True
 
+    def prepare(self, execution) -> None:
+        super().prepare(execution)
+        #: the waves, each as (its plans, those out of process, those in process), when one
+        #: wave has more than one instance, one of them out of process; else None (the
+        #: plain sequential loop)
+        self.waves = None
+        waves = _waves(self.plans)
+        if any(len(w) > 1 and any(p.instance.remote for p in w) for w in waves):
+            self.waves = [(w, tuple(p for p in w if p.instance.remote), tuple(p for p in w if not p.instance.remote))
+                          for w in waves]
+
     def step(self, t: float, h: float) -> None:
+        if self.waves is not None:
+            return self._step_waves(t, h)
         self._begin(t, h)
         if self.extrapolation:
             self.set_step_ratio(h)
@@ -257,6 +291,45 @@ class GaussSeidel(Algorithm):
                 st = port.pull()
                 if st > 1:
                     fail(plan.instance, what, st, t, h)
+        except CosimError:
+            raise
+        except Exception as exc:       # an out-of-process step: the worker's error or death
+            fail(plan.instance, what, exc, t, h)
+        self._end(h)
+
+    def _step_waves(self, t: float, h: float) -> None:
+        """:meth:`step` wave by wave: the wave's inputs gathered and pushed, its workers'
+        steps sent, its in-process instances stepped meanwhile, then its workers' replies
+        read (a worker's error or death is raised by ``pull()``)."""
+        self._begin(t, h)
+        if self.extrapolation:
+            self.set_step_ratio(h)
+        fail, keep = self.fail, self.extrapolation
+        plan, what = None, "fmi2SetReal"
+        try:
+            for plans, remote, local in self.waves:
+                what = "fmi2SetReal"
+                for plan in plans:
+                    if plan.gathers:
+                        self._gather(plan, t, plan.index)
+                    st = plan.port.push()
+                    if st > 1:
+                        fail(plan.instance, what, st, t, h)
+                what = "fmi2DoStep"
+                for plan in remote:
+                    plan.port.step()           # sends the request (raises if the worker is gone)
+                for plan in local + remote:    # the in-process ones step while the workers do
+                    if plan in local:
+                        what = "fmi2DoStep"
+                        st = plan.port.step()
+                        if st > 1:
+                            fail(plan.instance, what, st, t, h)
+                    what = "fmi2GetReal"
+                    if keep:
+                        self._keep_previous(plan)
+                    st = plan.port.pull()
+                    if st > 1:
+                        fail(plan.instance, what, st, t, h)
         except CosimError:
             raise
         except Exception as exc:       # an out-of-process step: the worker's error or death

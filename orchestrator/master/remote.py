@@ -25,7 +25,8 @@ two processes step 1.7-1.8x faster than in one); and an FMU that crashes (segfau
   step is then one byte each way: ``step()`` writes ``t``, ``h`` and sends the slot's
   number, the worker calls fmi2SetReal, fmi2DoStep, fmi2GetReal and answers ``s``;
   ``pull()`` waits for that byte and copies the outputs out. With Jacobi every worker gets
-  its byte before any reply is read, so the workers step concurrently. Blocking reads of
+  its byte before any reply is read, so the workers step concurrently; with Gauss-Seidel
+  the workers of one wave do (instances that take no input from each other). Blocking reads of
   a pipe are the synchronisation: nothing spins, and a worker that dies ends its pipe.
 
 Every other message is a frame, one kind byte, a ``<I`` length and the payload: ``C`` +

@@ -79,17 +79,63 @@ def test_rigid_rail_identical_in_and_out_of_process(fmu_dir, tmp_path, algorithm
     assert res.read()["vehicle.vehicle.speed"][-1] > 0.0
 
 
-@pytest.mark.parametrize("algorithm", ["gauss-seidel", "jacobi"])
-def test_track_identical_in_and_out_of_process(fmu_dir, tmp_path, algorithm):
+@pytest.mark.parametrize("algorithm,oop", [("gauss-seidel", "all"), ("jacobi", "all"),
+                                           ("gauss-seidel", {"track"})])
+def test_track_identical_in_and_out_of_process(fmu_dir, tmp_path, algorithm, oop):
     """With the track: probes (in the instance's worker), the preload, the interface model.
-    One probe round (init_iterations = 1) keeps it short; extrapolation 1 with Jacobi."""
+    One probe round (init_iterations = 1) keeps it short; extrapolation 1 with Jacobi.
+    Gauss-Seidel steps the track and the traction at once (one wave), the traction in
+    process beside the track's worker in the last case."""
     system = default_system(fmu_dir).copy(init_iterations=1)
     ex = 1 if algorithm == "jacobi" else 0
     ref = _run(system, tmp_path / "in", None, stop_time=0.01, algorithm=algorithm, extrapolation=ex)
-    res = _run(system, tmp_path / "out", "all", stop_time=0.01, algorithm=algorithm, extrapolation=ex)
+    res = _run(system, tmp_path / "out", oop, stop_time=0.01, algorithm=algorithm, extrapolation=ex)
     _assert_identical(tmp_path / "in", tmp_path / "out")
     assert ref.summary["initialization"] == res.summary["initialization"]
-    assert res.summary["out_of_process"] == ["vehicle", "track", "traction"]
+    assert res.summary["out_of_process"] == (["vehicle", "track", "traction"] if oop == "all" else ["track"])
+
+
+def _wave_names(execution) -> list[list[str]] | None:
+    waves = execution.algorithm.waves
+    return None if waves is None else [[p.instance.name for p in w] for w, _, _ in waves]
+
+
+def test_gauss_seidel_waves(fmu_dir):
+    """The track and the traction take their inputs from the vehicle only, so once the
+    vehicle has stepped they step at once when one of them is out of process; in process
+    (nothing to overlap) and with the rigid rail (the traction needs the vehicle's new
+    rotor speeds) the instances step one after another."""
+    def waves(oop, **kw):
+        m = Execution(default_system(fmu_dir, stop_time=0.01, **kw).copy(init_iterations=1), out_of_process=oop)
+        try:
+            m.initialize()
+            return _wave_names(m)
+        finally:
+            m.close()
+
+    assert waves(None) is None
+    assert waves("all") == [["vehicle"], ["track", "traction"]]
+    assert waves({"traction"}) == [["vehicle"], ["track", "traction"]]
+    assert waves("all", rigid_rail=True) is None
+
+
+def test_fmu_fatal_in_a_wave_same_error_as_in_process(fmu_dir, tmp_path):
+    """The traction fails while the track's worker steps beside it (Gauss-Seidel's second
+    wave): the same error, at the same time, with the same rows kept as in process; the
+    track's reply is read and dropped at close."""
+    bad = build_failing_traction_fmu(tmp_path / "failing.fmu", fail_at=0.005)
+    system = default_system(fmu_dir, traction_fmu=bad).copy(init_iterations=1)
+    errs = {}
+    for oop in (None, "all"):
+        out = tmp_path / f"run_{oop}"
+        with pytest.raises(SimulationError) as info:
+            _run(system, out, oop, stop_time=0.01)
+        errs[oop] = info.value
+        assert info.value.instance == "traction" and info.value.time == pytest.approx(0.0049)
+        assert len(read_csv(out / "results.csv")["time"]) == 50
+    assert FAILURE_MESSAGE in str(errs["all"]) and "fmi2DoStep" in str(errs["all"])
+    assert _error_text(errs["all"], tmp_path / "run_all") == _error_text(errs[None], tmp_path / "run_None")
+    assert (tmp_path / "run_all" / "results.csv").read_bytes() == (tmp_path / "run_None" / "results.csv").read_bytes()
 
 
 def test_one_message_per_step_same_fmi_calls(fmu_dir, tmp_path):
