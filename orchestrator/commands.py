@@ -82,9 +82,6 @@ def _checkpoint_option(args, system, note: bool = True) -> float | None:
         steps, rounded = checkpoint_steps(every, h, dec)
     except ValueError as exc:
         raise OptionError(f"--checkpoint-every {exc}") from None
-    if args.out_of_process:
-        raise OptionError(f"--checkpoint-every {every:g} s: checkpoints need every instance in this process "
-                          f"(not with --out-of-process {args.out_of_process})")
     span = float(system.stop_time) - float(system.start_time)
     if steps * h >= span * (1 - 1e-12):
         raise OptionError(f"--checkpoint-every {every:g} s: the run lasts {span:g} s, so no checkpoint would be "

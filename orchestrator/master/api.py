@@ -488,9 +488,6 @@ def run_system(system: System | str | Path, out_dir: str | Path | None = None, *
             every = checkpoint_steps(checkpoint_every, system.macro_step, system.decimation)[0]
         except ValueError as exc:
             raise CheckpointError(f"checkpoint_every = {exc}") from None
-        if ex.out_of_process:
-            raise CheckpointError(f"checkpoints need every instance in this process; "
-                                  f"{', '.join(sorted(ex.out_of_process))} run(s) out of process")
     check_before_run(ex, csv=csv, mat=mat, allow_unstable_step=allow_unstable_step,
                      max_results_bytes=max_results_bytes, out_dir=out_dir, replaced=RUN_OUTPUTS)
     if resume is not None:

@@ -14,7 +14,8 @@ JSON text, read with ``allow_pickle=False``: a checkpoint file cannot run code),
 atomically: to a temporary name in the same folder, flushed and fsync'ed, renamed over the
 old one, the folder fsync'ed.
 
-Only instances in this process (not ``out_of_process``) can be checkpointed.
+Out-of-process instances are checkpointed in their worker processes (the state travels
+as the reply to one call, :meth:`~orchestrator.master.remote.RemoteInstance.serialize_state`).
 
 A run (:func:`~orchestrator.master.run_execution` with ``checkpoint_every``) checkpoints
 itself with a :class:`CheckpointObserver` into ``OUT/checkpoints/`` (:data:`FOLDER`):
@@ -62,18 +63,10 @@ def capture(execution, recorder_position: dict | None = None) -> dict:
     """The execution's checkpoint now (between two macro steps)."""
     fmus, guids = {}, {}
     for name, inst in execution.instances.items():
-        if getattr(inst, "remote", False):
-            raise CheckpointError(f"checkpoint: instance '{name}' runs out of process; checkpoints need "
-                                  f"every instance in the master's process")
         if not execution.mds[name].coSimulation.canSerializeFMUstate:
             raise CheckpointError(f"checkpoint: instance '{name}' cannot serialize its FMU state "
                                   f"(canSerializeFMUstate is false in its modelDescription.xml)")
-        fmu = inst.fmu
-        state = fmu.getFMUstate()
-        try:
-            fmus[name] = np.frombuffer(bytes(fmu.serializeFMUstate(state)), dtype=np.uint8)
-        finally:
-            fmu.freeFMUstate(state)
+        fmus[name] = np.frombuffer(inst.serialize_state(), dtype=np.uint8)
         guids[name] = execution.mds[name].guid
     alg = execution.algorithm
     origin, k = execution._step_origin
@@ -129,12 +122,7 @@ def restore(execution, checkpoint: dict) -> None:
     if outputs.shape != execution.outputs.shape or previous.shape != alg.previous.shape:
         raise CheckpointError(f"checkpoint: {outputs.size} outputs, this run has {execution.outputs.size}")
     for name, inst in execution.instances.items():
-        fmu = inst.fmu
-        state = fmu.deSerializeFMUstate(checkpoint["fmus"][name].tobytes())
-        try:
-            fmu.setFMUstate(state)
-        finally:
-            fmu.freeFMUstate(state)
+        inst.restore_state(checkpoint["fmus"][name].tobytes())
     execution.outputs[:] = outputs
     alg.previous[:] = previous
     alg.ratio = float.fromhex(meta["ratio"])

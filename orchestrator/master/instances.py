@@ -178,6 +178,24 @@ class LocalInstance:
     def output(self, name: str) -> float:
         return float(self.out[self.out_index[name]])
 
+    def serialize_state(self) -> bytes:
+        """The FMU's state now, serialized (fmi2GetFMUstate, fmi2SerializeFMUstate)."""
+        fmu = self.fmu
+        state = fmu.getFMUstate()
+        try:
+            return bytes(fmu.serializeFMUstate(state))
+        finally:
+            fmu.freeFMUstate(state)
+
+    def restore_state(self, data: bytes) -> None:
+        """Put a state of :meth:`serialize_state` back (fmi2DeSerializeFMUstate, fmi2SetFMUstate)."""
+        fmu = self.fmu
+        state = fmu.deSerializeFMUstate(bytes(data))
+        try:
+            fmu.setFMUstate(state)
+        finally:
+            fmu.freeFMUstate(state)
+
     def free(self) -> None:
         if self.state in ("failed", "freed", "loaded"):
             return

@@ -388,6 +388,14 @@ class RemoteInstance:
     def output(self, name: str) -> float:
         return float(self.out[self.out_index[name]])
 
+    def serialize_state(self) -> bytes:
+        """The FMU's serialized state, taken in the worker (a checkpoint)."""
+        return self._call("serialize_state")
+
+    def restore_state(self, data: bytes) -> None:
+        """Put a state of :meth:`serialize_state` back, in the worker."""
+        self._call("restore_state", bytes(data))
+
     def free(self) -> None:
         if self.state in ("failed", "freed", "loaded"):
             return
@@ -573,7 +581,8 @@ def serve(fd_in: int, fd_out: int, fd_shm: int | None = None) -> None:
             elif op == "port":
                 result = bind_port(inst, *args)
             elif op in ("setup_experiment", "set_values", "enter_initialization_mode",
-                        "exit_initialization_mode", "prepare_inputs", "do_step", "free"):
+                        "exit_initialization_mode", "prepare_inputs", "do_step", "free",
+                        "serialize_state", "restore_state"):
                 result = getattr(inst, op)(*args)
             else:
                 raise ValueError(f"unknown worker call {op!r}")

@@ -291,8 +291,6 @@ def test_resume_refusals(killed, tmp_path, capsys):
     ("nan", [], "--checkpoint-every nan s: must be > 0 and finite"),
     ("inf", [], "--checkpoint-every inf s: must be > 0 and finite"),
     ("0.4", [], "--checkpoint-every 0.4 s: the run lasts 0.4 s, so no checkpoint would be taken"),
-    ("0.1", ["--out-of-process", "all"], "--checkpoint-every 0.1 s: checkpoints need every instance in this "
-                                         "process (not with --out-of-process all)"),
 ])
 def test_checkpoint_option_refused(fmu_dir, tmp_path, capsys, value, extra, message):
     out = tmp_path / "out"

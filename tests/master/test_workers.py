@@ -373,3 +373,72 @@ def test_master_closed_without_run_leaves_no_worker(fmu_dir):
     finally:
         m.close()
     assert _workers() == []
+
+
+# -- checkpoints of out-of-process instances -------------------------------------------------
+def _step_rows(m, n: int) -> np.ndarray:
+    """Every output of ``n`` further macro steps, as bit patterns (one row a step)."""
+    rows = []
+    for _ in range(n):
+        m.step()
+        rows.append(np.array(m.outputs).view(np.uint64).copy())
+    return np.array(rows)
+
+
+def test_checkpoint_taken_in_workers_restored_in_process(fmu_dir, tmp_path):
+    """A checkpoint of an execution with every instance in a worker (the FMU states taken
+    there) restored into one with every instance in this process, and the other way round:
+    every output of every later step equal to the bit to the uninterrupted run's."""
+    from orchestrator.master import checkpoint as cp
+
+    system = default_system(fmu_dir, stop_time=0.01).copy(init_iterations=1)
+    k, more = 15, 25
+    paths = {}
+    straight = {}
+    for oop in ("all", None):
+        a = Execution(system, out_of_process=oop)
+        try:
+            a.initialize()
+            _step_rows(a, k)
+            paths[oop] = tmp_path / f"checkpoint_{oop}.npz"
+            cp.write(paths[oop], cp.capture(a, {"rows": k + 1}))
+            straight[oop] = _step_rows(a, more)
+        finally:
+            a.close()
+    assert np.array_equal(straight["all"], straight[None])
+    assert len({r.tobytes() for r in straight[None]}) == more          # the outputs move at every step
+    for taken, restored in (("all", None), (None, "all")):
+        b = Execution(system, out_of_process=restored)
+        try:
+            b.initialize()
+            cp.restore(b, cp.read(paths[taken]))
+            assert b.steps_done == k
+            assert np.array_equal(_step_rows(b, more), straight[None]), (taken, restored)
+        finally:
+            b.close()
+
+
+def test_out_of_process_run_killed_and_resumed_to_the_bit(fmu_dir, tmp_path):
+    """``metro-cosim run --out-of-process all --checkpoint-every 0.1`` killed with SIGKILL
+    once its 0.1 s checkpoint is written (its workers end at EOF), then ``resume``:
+    results.csv and results.mat equal byte for byte to an uninterrupted in-process run's."""
+    from tests.master.test_resume import _cli, _kill_after, _same_results
+
+    stop = "0.3"
+    for d in ("tmp_ref", "tmp"):
+        (tmp_path / d).mkdir()
+    ref = _cli("run", "--fmu-dir", fmu_dir, "--stop-time", stop, "--no-report", "--quiet", "--out",
+               tmp_path / "reference", tmp=tmp_path / "tmp_ref")
+    assert ref.returncode == 0, ref.stderr
+    out = tmp_path / "out"
+    info = _kill_after(["--fmu-dir", fmu_dir, "--stop-time", stop, "--checkpoint-every", "0.1", "--out-of-process",
+                        "all", "--no-report", "--quiet"], out, tmp_path / "tmp", "checkpoint_000001000.npz")
+    assert len(info["children"]) >= 4          # the results writer and the three workers, ended
+    assert json.loads((out / "summary.json").read_text())["status"] == "running"
+    r = _cli("resume", out, "--quiet", tmp=tmp_path / "tmp")
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.splitlines()[-1].startswith("resumed from the checkpoint at t = ")
+    _same_results(tmp_path / "reference", out, float(stop))
+    s = json.loads((out / "summary.json").read_text())
+    assert s["status"] == "ok" and s["out_of_process"] == ["vehicle", "track", "traction"]
+    assert s["resumed"]["from_step"] in (1000, 2000)
