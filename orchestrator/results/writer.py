@@ -19,7 +19,12 @@ on disk, last time [s], CSV size, MAT size [bytes]) per block written and flushe
 once the files are closed, ``E`` + text on an error (the writer then exits with code 1);
 and, when the columns hold the report's, ``F`` after ``S`` (the report's figure processes
 may start; only when figures are drawn) and ``R`` + pickle of the report's statistics over every block
-(:mod:`orchestrator.results.statistics`) before ``Z``.
+(:mod:`orchestrator.results.statistics`) before ``Z``. Recorder -> writer ``P`` (before ``S``,
+sent when :attr:`WriterProcess.figures_wanted` is set true, i.e. while the master
+initialises): the report draws figures, so the writer imports what the STFT maps need
+(:func:`~orchestrator.results.statistics.preload`: ``scipy.signal``, about a second of CPU)
+now, not in the first blocks, where the import's thread ran beside the CSV formatting
+(whose Arrow kernels release the GIL) and took the master's core.
 On EOF without ``Q`` (the main process died) the writer also writes the rows of the block
 being filled, then closes the files. While it has the files open it holds an exclusive
 ``flock`` on each: ``metro-cosim resume`` waits for it before it cuts them back.
@@ -85,11 +90,30 @@ class WriterProcess:
         self._write_error: str | None = None
         self._closed = False                # the writer said Z (files closed)
         self.statistics = None              # the report's statistics (R), once closed
-        #: start the figure processes when the writer sees the report's columns (F); off for
-        #: runs without figures (``--no-report``, study cases), which would only pay for them
-        self.figures_wanted = True
+        self._figures_wanted = None         # not said: True
+        self._begun = False
         self._paths = ()
         self._finalizer = weakref.finalize(self, reap, proc, [tx, rx], timeout=WRITER_CLOSE_TIMEOUT)
+
+    @property
+    def figures_wanted(self) -> bool:
+        """Whether the report draws figures: then the figure processes start when the writer
+        sees the report's columns (``F``) and the writer keeps the figures' data (the STFT
+        maps, the envelopes); off for runs without figures (``--no-report``, study cases),
+        which would only pay for them. True by default. Set true before :meth:`begin`, the
+        writer is told at once (``P``: it imports the STFT's modules while the master
+        initialises)."""
+        return self._figures_wanted is not False
+
+    @figures_wanted.setter
+    def figures_wanted(self, wanted: bool) -> None:
+        wanted = bool(wanted)
+        if wanted and self._figures_wanted is not True and not self._begun:
+            try:
+                self._send(b"P")
+            except WriterFailed:           # said again by the next message
+                pass
+        self._figures_wanted = wanted
 
     @staticmethod
     def available() -> bool:
@@ -167,6 +191,7 @@ class WriterProcess:
             pass
 
     def begin(self, state: dict) -> None:
+        self._begun = True
         self._paths = tuple(str(p) for p in (state.get("csv"), (state.get("mat") or {}).get("path")) if p)
         # whether the report draws figures: without them the writer keeps no figure data
         self._send(b"S" + pickle.dumps(dict(state, figures=self.figures_wanted), pickle.HIGHEST_PROTOCOL))
@@ -289,6 +314,8 @@ def serve(fd_in: int, fd_out: int, fd_shm: int, ncols: int, block_rows: int, slo
                                                  state["mat"]["size"])
                     fcntl.flock(mat._f.fileno(), fcntl.LOCK_EX)
                 stats = _start_statistics(state, reply)
+            elif kind == b"P":              # figures wanted: their imports now (in a thread)
+                _preload_statistics()
             elif kind == b"Q":
                 if csv_f is not None:
                     csv_f.close()
@@ -319,13 +346,28 @@ def serve(fd_in: int, fd_out: int, fd_shm: int, ncols: int, block_rows: int, slo
 
 # -- the report's statistics (orchestrator.results.statistics) -------------------------------
 # They never stop the writing: any failure drops them (the report then reads the files).
+#: the thread importing what the STFT maps need (:func:`_preload_statistics`), once started
+_PRELOAD = None
+
+
+def _preload_statistics() -> None:
+    global _PRELOAD
+    if _PRELOAD is None:
+        try:
+            from .statistics import preload
+
+            _PRELOAD = preload()          # scipy.signal: the STFT maps only
+        except Exception:  # noqa: BLE001
+            pass
+
+
 def _start_statistics(state: dict, reply):
     try:
-        from .statistics import for_results_files, preload
+        from .statistics import for_results_files
 
         stats = for_results_files(state)
         if stats is not None and stats.figures:
-            preload()                   # scipy.signal: the STFT maps only
+            _preload_statistics()         # started at P already, unless the master never said
             reply(b"F")
         return stats
     except Exception:  # noqa: BLE001

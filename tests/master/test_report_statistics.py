@@ -258,6 +258,36 @@ def test_writer_without_figures_keeps_summary_numbers_only(tmp_path):
     assert a["figures"] == [] and not (tmp_path / "nofig" / "fig05_carbody_az.png").exists()
 
 
+def test_writer_told_of_figures_imports_the_stft_modules_before_the_files_state():
+    """Told that the report draws figures (set while the master initialises, before the
+    files' state ``S``), the writer imports ``scipy.signal`` (the STFT maps') at once, not
+    in the first blocks; a writer told no figures, booted as long, does not import it."""
+    import time
+
+    from orchestrator.results import WriterProcess
+
+    if not WriterProcess.available() or not os.path.exists("/proc/self/maps"):
+        pytest.skip("no writer process or no /proc on this platform")
+
+    def loaded(w, what):
+        with open(f"/proc/{w.pid}/maps") as f:
+            return what in f.read()
+
+    wanted, unwanted = WriterProcess.start(1 + len(NAMES), 2000), WriterProcess.start(1 + len(NAMES), 2000)
+    try:
+        wanted.figures_wanted = True
+        unwanted.figures_wanted = False
+        deadline = time.monotonic() + 120.0
+        while not (loaded(wanted, "scipy/signal/_sigtools") and loaded(unwanted, "pyarrow")) \
+                and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert loaded(wanted, "scipy/signal/_sigtools")
+        assert loaded(unwanted, "pyarrow") and not loaded(unwanted, "scipy/signal/")
+    finally:
+        wanted.abandon()
+        unwanted.abandon()
+
+
 def test_a_resumed_files_statistics_are_not_taken_from_the_writer(tmp_path):
     """Files that already hold rows when the writer takes them over (a resumed run): the
     writer's statistics would miss those rows, so it computes none."""
