@@ -87,8 +87,8 @@ def _announce_compiles(module: str) -> None:
 
     parts = module.split(".")
     package, label = parts[0], (parts[1] if len(parts) > 2 else parts[0]).replace("_", "-")
-    if package in _ANNOUNCED or "numba" not in sys.modules:   # an FMU without kernels (the
-        return              # traction): numba not imported for it (its import costs 0.3 s)
+    if package in _ANNOUNCED or "numba" not in sys.modules:   # an FMU without kernels:
+        return              # numba not imported for it (its import costs 0.3 s)
     _ANNOUNCED.add(package)
     try:
         from numba.core import event

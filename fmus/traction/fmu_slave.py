@@ -7,8 +7,9 @@ from __future__ import annotations
 from pathlib import Path
 
 from ..common.interface import COMMAND, TRACTION_INPUTS
-from ..runtime.slave import ArraySlave, Var, parameter_vars
-from .model import COMMAND_DESCRIPTION, INPUT_ORDER, OUTPUTS, SLIP_INPUTS, SPEED_SETPOINT, TractionModel
+from ..runtime.slave import ArraySlave, SlaveError, Var, parameter_vars
+from .model import (COMMAND_DESCRIPTION, INPUT_ORDER, OUTPUTS, SLIP_INPUTS, SPEED_SETPOINT, TractionModel,
+                    step_compiled)
 from .parameters import TRACTION_PARAMETERS
 
 
@@ -42,6 +43,7 @@ class TractionSlave(ArraySlave):
         assert self._output_vrs == list(range(self._output_vrs[0], self._output_vrs[0] + len(OUTPUTS))), \
             "the outputs are declared in OUTPUTS order"
         self._outputs = slice(self._output_vrs[0], self._output_vrs[0] + len(OUTPUTS))
+        self._first_input, self._first_output = self._inputs.start, self._outputs.start
 
     def _push_inputs(self):
         self.model.set_input_vector(self._real[self._inputs].tolist())
@@ -57,4 +59,22 @@ class TractionSlave(ArraySlave):
 
     def step_model(self, current_time, step_size):
         # the inputs and outputs are runs of the value array: read and written in place
-        self.model.step_values(step_size, self._real, self._inputs.start, self._outputs.start)
+        self.model.step_values(step_size, self._real, self._first_input, self._first_output)
+
+    def _fmi2_checked_step(self):
+        """For the native FMI wrapper (see :meth:`ArraySlave._fmi2_checked_step`: called once
+        the wrapper has made do_step's checks): :meth:`_step_compiled` in place of
+        ``_step_checked``."""
+        return self._step_compiled if super()._fmi2_checked_step() is not None else None
+
+    def _step_compiled(self, current_time, step_size):
+        """``_step_checked`` with the model's compiled step called from here (no Python frame
+        between: ~0.3 us less per step); a step it does not take (a new step size, a refused
+        ``command``, the brake cylinder in use) goes to ``_step_checked``; a model refusal
+        becomes a SlaveError naming the time, as there."""
+        try:
+            if step_compiled(self._real, self.model.packed, step_size, self._first_input, self._first_output) == 0:
+                return True
+        except (ValueError, ArithmeticError) as exc:
+            raise SlaveError(f"{self.instance_name}: step at t = {current_time:.9g} s: {exc}") from exc
+        return self._step_checked(current_time, step_size)

@@ -51,6 +51,15 @@ k_j falls at the rate r_d down to k_min, otherwise it recovers at the rate r_u u
 
 Per step [t_n, t_n+1] the inputs at t_n are held: the filter, controller, slip fractions and
 friction estimate are updated over the step and the torques reported at t_n+1.
+
+Implementation: the parameters, the inputs held and the state live in one float64 array,
+``TractionModel.packed`` (slots :class:`kernels.TS`); the model's attributes read and write
+it. The arithmetic is the compiled functions of kernels.py (numba, the operations in the
+order of the equations above: the results are those of the same arithmetic in Python, bit
+for bit); Python keeps the decay factors (``math.exp``, computed when the step size
+changes), the brake cylinder's dead-time queue and the refusals. The FMU's step
+(:meth:`TractionModel.step_values`, or :data:`step_compiled` directly) is one compiled call
+on the common path: the last step size, ``command`` accepted, the modelled cylinder unused.
 """
 from __future__ import annotations
 
@@ -63,6 +72,8 @@ import numpy as np
 from ..common.errors import ModelInputError
 from ..common.interface import BRAKE_DEMAND, COMMAND, MOTOR_TORQUE, ROTOR_SPEED, SLIP_VELOCITY
 from ..common.interface import SPEED_SETPOINT as SPEED_SETPOINT_SIGNAL
+from . import kernels as K
+from .kernels import TS
 from .parameters import MODE_SPEED, N_MOTORS, traction_parameters
 
 #: The demand the traction FMU accepts on its input ``command``: -1 (full electric braking
@@ -112,10 +123,19 @@ OUTPUT_NAMES = [o[0] for o in OUTPUTS]
 #: the order of :meth:`TractionModel.set_input_vector`'s values (the FMU's inputs)
 INPUT_ORDER = ROTOR_SPEED.names() + [COMMAND.name(), SPEED_SETPOINT[0]] + [n for n, _, _ in SLIP_INPUTS]
 
-#: :meth:`TractionModel.step_values`: the inputs and the outputs as runs of native float64
+#: :meth:`TractionModel.step_values` (its Python path): the inputs as a run of native float64
 _INPUT_RUN = struct.Struct(f"@{len(INPUT_ORDER)}d")
-_OUTPUT_RUN = struct.Struct(f"@{len(OUTPUTS)}d")
 _FLOAT64 = np.dtype(np.float64)
+
+
+assert len(INPUT_ORDER) == K.N_IN and len(OUTPUTS) == K.N_OUT
+
+#: The common step compiled, for a caller that steps a model with its values in one float64
+#: array (the FMU face) and wants no Python frame between: ``step_compiled(values,
+#: model.packed, dt, first_input, first_output)`` is :meth:`TractionModel.step_values`
+#: when it returns 0; when it returns 1 it has changed nothing, and the caller calls
+#: :meth:`TractionModel.step_values` (which then takes the Python path).
+step_compiled = K.step_values
 
 
 def _floats(x) -> list:
@@ -125,6 +145,59 @@ def _floats(x) -> list:
     if isinstance(x, np.ndarray):
         return x.reshape(-1).tolist()
     return np.asarray(x, dtype=float).reshape(-1).tolist()
+
+
+def _scalar(slot: TS, doc: str) -> property:
+    """An attribute stored in the model's array at ``slot`` (read as a Python float)."""
+    def get(self):
+        return float(self.packed[slot])
+
+    def set(self, x):
+        self.packed[slot] = x
+
+    return property(get, set, doc=doc)
+
+
+def _flag(slot: TS, doc: str) -> property:
+    """A bool attribute stored as 1.0 / 0.0 at ``slot``."""
+    def get(self):
+        return bool(self.packed[slot] != 0.0)
+
+    def set(self, x):
+        self.packed[slot] = 1.0 if x else 0.0
+
+    return property(get, set, doc=doc)
+
+
+def _four(slot: TS, doc: str) -> property:
+    """Four values of motors / wheelsets 1..4 from ``slot`` (read as a list of floats)."""
+    def get(self):
+        return self.packed[slot:slot + N_MOTORS].tolist()
+
+    def set(self, x):
+        self.packed[slot:slot + N_MOTORS] = x
+
+    return property(get, set, doc=doc)
+
+
+#: the parameters in the model's array: (attribute, slot, parameter name)
+_PARAMETER_SLOTS = (
+    ("f0", TS.F0, "traction.max_effort"), ("v1", TS.V1, "traction.knee_speed"),
+    ("v_max", TS.V_MAX, "traction.max_speed"), ("v_ramp", TS.V_RAMP, "traction.ramp_speed"),
+    ("f_min", TS.F_MIN, "traction.ramp_start_fraction"), ("radius", TS.RADIUS, "wheel.radius"),
+    ("efficiency", TS.EFFICIENCY, "gear.efficiency"), ("tau", TS.TAU, "motor.torque_time_constant"),
+    ("tau_v", TS.TAU_V, "traction.speed_filter_time_constant"),
+    ("kp", TS.KP, "speed_control.proportional_gain"), ("ki", TS.KI, "speed_control.integral_gain"),
+    ("b0", TS.B0, "electric_brake.max_effort"), ("v_base", TS.V_BASE, "electric_brake.base_speed"),
+    ("v_fade", TS.V_FADE, "electric_brake.fade_speed"),
+    ("v_fade_end", TS.V_FADE_END, "electric_brake.fade_end_speed"),
+    ("tau_b", TS.TAU_B, "blending.friction_time_constant"), ("dead_b", TS.DEAD_B, "blending.friction_dead_time"),
+    ("friction_full", TS.FRICTION_FULL, "blending.friction_full_effort"),
+    ("slip_threshold", TS.SLIP_THRESHOLD, "slip_control.threshold"),
+    ("slip_down", TS.SLIP_DOWN, "slip_control.reduction_rate"),
+    ("slip_up", TS.SLIP_UP, "slip_control.recovery_rate"),
+    ("slip_min", TS.SLIP_MIN, "slip_control.min_torque_fraction"),
+)
 
 
 class TractionModel:
@@ -137,31 +210,13 @@ class TractionModel:
     def __init__(self, params=None):
         self.parameters = traction_parameters(params)
         v = self.parameters.values
-        self.f0 = float(v["traction.max_effort"])
-        self.v1 = float(v["traction.knee_speed"])
-        self.v_max = float(v["traction.max_speed"])
-        self.v_ramp = float(v["traction.ramp_speed"])
-        self.f_min = float(v["traction.ramp_start_fraction"])
+        #: parameters, inputs and state, one float64 array (slots kernels.TS)
+        self.packed = np.zeros(len(TS))
+        for attr, slot, name in _PARAMETER_SLOTS:
+            self.packed[slot] = float(v[name])
         self.ratio = float(v["gear.gear_teeth"]) / float(v["gear.pinion_teeth"])
-        self.radius = float(v["wheel.radius"])
-        self.efficiency = float(v["gear.efficiency"])
-        self.tau = float(v["motor.torque_time_constant"])
-        self.tau_v = float(v["traction.speed_filter_time_constant"])
         self.speed_mode = int(v["traction.mode"]) == MODE_SPEED
-        self.kp = float(v["speed_control.proportional_gain"])
-        self.ki = float(v["speed_control.integral_gain"])
-        self.b0 = float(v["electric_brake.max_effort"])
-        self.v_base = float(v["electric_brake.base_speed"])
-        self.v_fade = float(v["electric_brake.fade_speed"])
-        self.v_fade_end = float(v["electric_brake.fade_end_speed"])
-        self.tau_b = float(v["blending.friction_time_constant"])
-        self.dead_b = float(v["blending.friction_dead_time"])
-        self.friction_full = float(v["blending.friction_full_effort"])
         self.slip_on = int(v["slip_control.enabled"]) == 1
-        self.slip_threshold = float(v["slip_control.threshold"])
-        self.slip_down = float(v["slip_control.reduction_rate"])
-        self.slip_up = float(v["slip_control.recovery_rate"])
-        self.slip_min = float(v["slip_control.min_torque_fraction"])
         self.speed_filtered = 0.0
         self.rotor_speed = [0.0] * N_MOTORS
         self.slip_velocity = [0.0] * N_MOTORS
@@ -179,35 +234,52 @@ class TractionModel:
         self.brake_fraction = 0.0           # the demand d sent (0..1)
         self._cylinder = 0.0                # the modelled cylinder state b (0..1)
         self._sent: deque = deque()         # (time, d) changes of the demand sent, for the dead time
+        self.packed[TS.N_SENT] = 0.0        # its length, for the compiled step
         self.time = 0.0
-        self._dt = None
+        self.packed[TS.DT] = math.nan       # no step size yet (its decay factors: advance)
         self._initialized = False
+
+    # -- the array's attributes (the parameters': after the class) ------------------------
+    ratio = _scalar(TS.RATIO, "gear ratio z_g / z_p")
+    speed_mode = _flag(TS.SPEED_MODE, "speed mode (traction.mode = 1)")
+    slip_on = _flag(TS.SLIP_ON, "slip controller on (slip_control.enabled = 1)")
+    rotor_speed = _four(TS.ROTOR_SPEED, "rotor speeds of motors 1..4 held over the step [rad/s]")
+    slip_velocity = _four(TS.SLIP_VELOCITY, "slip velocities of wheelsets 1..4 held over the step [m/s]")
+    command = _scalar(TS.COMMAND, "the input 'command' (-1..1)")
+    speed_setpoint = _scalar(TS.SPEED_SETPOINT, "the speed set point [m/s]")
+    speed_filtered = _scalar(TS.SPEED_FILTERED, "the filtered speed estimate [m/s]")
+    torque = _four(TS.TORQUE, "torques of motors 1..4 [N m]")
+    slip_fraction = _four(TS.SLIP_FRACTION, "slip controller's torque fractions of motors 1..4")
+    _slip_engaged = _flag(TS.SLIP_ENGAGED, "a torque fraction below 1")
+    integrator = _scalar(TS.INTEGRATOR, "speed controller's integrator I")
+    demand = _scalar(TS.DEMAND, "the demand u the drives follow (-1..1)")
+    braking_demand = _scalar(TS.BRAKING_DEMAND, "total braking demand [N]")
+    electric_brake = _scalar(TS.ELECTRIC_BRAKE, "electric braking effort [N]")
+    friction_demand = _scalar(TS.FRICTION_DEMAND, "friction brake demand [N]")
+    friction_estimate = _scalar(TS.FRICTION_ESTIMATE, "friction force expected from the cylinder model [N]")
+    brake_fraction = _scalar(TS.BRAKE_FRACTION, "the brake demand d sent (0..1)")
+    _cylinder = _scalar(TS.CYLINDER, "the modelled cylinder state b (0..1)")
+    time = _scalar(TS.TIME, "model time [s]")
+    _initialized = _flag(TS.INITIALIZED, "initialize() ran")
+
+    @property
+    def _dt(self):
+        """The step size the decay factors are for (None before the first step)."""
+        dt = float(self.packed[TS.DT])
+        return None if math.isnan(dt) else dt
 
     # -- the characteristics -----------------------------------------------------------
     def _effort(self, v: float) -> float:
-        """F(v) at full command for one speed (plain floats: called every step)."""
-        if v < self.v_ramp:
-            v = max(v, 0.0)
-            return self.f0 * (self.f_min + (1.0 - self.f_min) * v / self.v_ramp)
-        if v <= self.v1:
-            return self.f0
-        if v < self.v_max:
-            return self.f0 * self.v1 / v
-        return 0.0
+        """F(v) at full command for one speed."""
+        return K.effort(self.packed, float(v))
 
     def _braking(self, v: float) -> float:
         """B(v), the braking characteristic at full braking command [N, positive retarding]."""
-        if v <= self.v_base:
-            return self.b0
-        return self.b0 * self.v_base / v
+        return K.braking(self.packed, float(v))
 
     def _fade(self, v: float) -> float:
         """Share of the braking demand the fade schedule gives the electric brake (0..1)."""
-        if v >= self.v_fade:
-            return 1.0
-        if v <= self.v_fade_end:
-            return 0.0
-        return (v - self.v_fade_end) / (self.v_fade - self.v_fade_end)
+        return K.fade(self.packed, float(v))
 
     def effort_curve(self, speed):
         """Tractive effort F(v) at full command [N] (float, or array for an array ``speed``)."""
@@ -291,39 +363,18 @@ class TractionModel:
 
     def _controller_output(self) -> float:
         """u = clip(K_p e + I, -1, 1) at the current speed estimate and integrator."""
-        u = self.kp * (self.speed_setpoint - self.speed_filtered) + self.integrator
-        return -1.0 if u < -1.0 else (1.0 if u > 1.0 else u)
+        return K.controller_output(self.packed)
 
     def _brake_shares(self, u: float, v: float) -> None:
         """Braking demand, friction demand and electric share for the demand u < 0 at speed v
         (friction_estimate as it stands); u >= 0: all zero."""
-        if u >= 0.0:
-            self.braking_demand = self.friction_demand = self.electric_brake = 0.0
-            return
-        v = max(v, 0.0)
-        d = -u * self._braking(v)
-        fade = self._fade(v)
-        self.braking_demand = d
-        self.friction_demand = d * (1.0 - fade)
-        e = d - self.friction_estimate
-        cap = d if v >= self.v_fade_end else d * v / self.v_fade_end
-        self.electric_brake = 0.0 if e < 0.0 else (cap if e > cap else e)
+        K.brake_shares(self.packed, float(u), float(v))
 
     def set_point(self, speed: float | None = None) -> list:
         """Torque set point of each motor [N m] at ``speed`` (default: the filtered estimate),
         for the current demand, slip fractions and friction estimate."""
-        v = self.speed_filtered if speed is None else speed
-        u = self.demand
-        k = self.slip_fraction
-        if u >= 0.0:
-            if self.braking_demand != 0.0 or self.electric_brake != 0.0 or self.friction_demand != 0.0:
-                self._brake_shares(u, v)
-            f = u * self._effort(v)
-            t = f * self.radius / (N_MOTORS * self.ratio * self.efficiency)
-        else:
-            self._brake_shares(u, v)
-            t = -self.electric_brake * self.radius * self.efficiency / (N_MOTORS * self.ratio)
-        return [t * k[0], t * k[1], t * k[2], t * k[3]]
+        v = self.speed_filtered if speed is None else float(speed)
+        return list(K.set_point4(self.packed, v))
 
     def initialize(self, time: float = 0.0) -> None:
         """Torques at the start time: the set point, or zero when a torque lag is on; the
@@ -348,62 +399,29 @@ class TractionModel:
         self.friction_estimate = self.friction_full * self._cylinder
         self._brake_shares(self.demand, self.speed_filtered)
         self._sent = deque([(-math.inf, self.brake_fraction)])
+        self.packed[TS.N_SENT] = len(self._sent)
         self.torque = self.set_point() if self.tau == 0.0 else [0.0] * N_MOTORS
         self._initialized = True
 
     def advance(self, dt: float) -> None:
         """Advance the torques over one step with the set point of the current inputs."""
-        if dt != self._dt:
+        s = self.packed
+        if dt != s[TS.DT]:
             if not (dt > 0.0 and math.isfinite(dt)):
                 raise ModelInputError(f"communication step {dt!r} s must be a positive finite number")
-            self._dt = dt      # the decay factors of this step size, computed once
-            self._decay_v = math.exp(-dt / self.tau_v) if self.tau_v != 0.0 else 0.0
-            self._decay_t = math.exp(-dt / self.tau) if self.tau != 0.0 else 0.0
+            # the decay factors of this step size, computed once
+            s[TS.DECAY_V] = math.exp(-dt / self.tau_v) if self.tau_v != 0.0 else 0.0
+            s[TS.DECAY_T] = math.exp(-dt / self.tau) if self.tau != 0.0 else 0.0
+            s[TS.DT] = dt
         if not self._initialized:
             raise ModelInputError("advance: initialize() was not called")
-        w = self.rotor_speed
-        # speed_from_rotors, inline for the list the inputs are kept in
-        v = sum(w) / len(w) * self.radius / self.ratio if type(w) is list else self.speed_from_rotors(w)
-        if self.tau_v == 0.0:
-            self.speed_filtered = v
-        else:
-            self.speed_filtered = v + (self.speed_filtered - v) * self._decay_v
-        if self.speed_mode:
-            e = self.speed_setpoint - self.speed_filtered
-            u = self.kp * e + self.integrator
-            if not ((u >= 1.0 and e > 0.0) or (u <= -1.0 and e < 0.0)):
-                i = self.integrator + self.ki * e * dt
-                self.integrator = -1.0 if i < -1.0 else (1.0 if i > 1.0 else i)
-            self.demand = self._controller_output()
-        else:
-            self.demand = self.command
-        # the friction force the demand sent so far produces over this step: the vehicle holds
-        # the demand it received at the start of the step, delayed by the dead time
-        if self._cylinder != 0.0 or self.brake_fraction != 0.0 or len(self._sent) > 1:
+        dt = float(dt)
+        # the speed filter and the demand; then the friction force the demand sent so far
+        # produces over this step: the vehicle holds the demand it received at the start of
+        # the step, delayed by the dead time
+        if K.advance_demand(s, dt):
             self._model_cylinder(dt)
-        if self.slip_on:
-            w = self.slip_velocity
-            th = self.slip_threshold
-            if self._slip_engaged or max(w) > th or min(w) < -th:
-                k = self.slip_fraction
-                for j in range(N_MOTORS):
-                    if abs(w[j]) > th:
-                        x = k[j] - self.slip_down * dt
-                        k[j] = self.slip_min if x < self.slip_min else x
-                    elif k[j] < 1.0:
-                        x = k[j] + self.slip_up * dt
-                        k[j] = 1.0 if x > 1.0 else x
-                self._slip_engaged = min(k) < 1.0
-        target = self.set_point()
-        self.brake_fraction = self._fraction(self.friction_demand) if self.friction_demand != 0.0 else 0.0
-        if self.tau == 0.0:
-            self.torque = target
-        else:
-            decay = self._decay_t
-            x = self.torque
-            self.torque = [target[0] + (x[0] - target[0]) * decay, target[1] + (x[1] - target[1]) * decay,
-                           target[2] + (x[2] - target[2]) * decay, target[3] + (x[3] - target[3]) * decay]
-        self.time += dt
+        K.advance_torque(s, dt)      # slip control, set point, brake demand sent, torques
 
     def set_input_vector(self, x) -> None:
         """All inputs at once, in the FMU's order (:data:`INPUT_ORDER`): rotor speeds 1..4,
@@ -416,20 +434,21 @@ class TractionModel:
             if not lo <= c <= hi:
                 self.set_inputs(command=c)     # refuses it, naming it
             self.command = c
-        self.rotor_speed = x[0:4]
-        self.speed_setpoint = x[5]
-        self.slip_velocity = x[6:10]
+        s = self.packed
+        s[TS.ROTOR_SPEED:TS.ROTOR_SPEED + N_MOTORS] = x[0:4]
+        s[TS.SPEED_SETPOINT] = x[5]
+        s[TS.SLIP_VELOCITY:TS.SLIP_VELOCITY + N_MOTORS] = x[6:10]
 
     def _fraction(self, force: float) -> float:
         """The brake demand fraction d for a friction demand [N] (0..1)."""
-        d = force / self.friction_full
-        return 0.0 if d <= 0.0 else (1.0 if d > 1.0 else d)
+        return K.fraction(self.packed, float(force))
 
     def _model_cylinder(self, dt: float) -> None:
         """Advance the modelled brake cylinder b over [time, time + dt] (see module docstring)."""
         sent = self._sent
-        if self.brake_fraction != sent[-1][1]:
-            sent.append((self.time, self.brake_fraction))
+        d = self.brake_fraction
+        if d != sent[-1][1]:
+            sent.append((self.time, d))
         t = self.time - self.dead_b + 1e-12
         while len(sent) > 1 and sent[1][0] <= t:
             sent.popleft()
@@ -439,35 +458,34 @@ class TractionModel:
         else:
             self._cylinder = target
         self.friction_estimate = self.friction_full * self._cylinder
+        self.packed[TS.N_SENT] = len(sent)
 
     # -- outputs -------------------------------------------------------------------------
     def output_values(self) -> list:
         """Outputs in the order of :data:`OUTPUT_NAMES`."""
-        return list(self._output_tuple())
-
-    def _output_tuple(self) -> tuple:
-        t = self.torque
-        total = sum(t)
-        if total >= 0.0:
-            effort = total * self.ratio * self.efficiency / self.radius
-        else:
-            effort = total * self.ratio / (self.efficiency * self.radius)
-        d = self.brake_fraction
-        k = self.slip_fraction
-        return (t[0], t[1], t[2], t[3], effort, self.speed_filtered, self.friction_demand, self.braking_demand,
-                self.electric_brake, self.friction_estimate, self.demand, d, d, d, d, k[0], k[1], k[2], k[3])
+        out = np.empty(K.N_OUT)
+        K.pack_outputs(self.packed, out, 0)
+        return out.tolist()
 
     def step_values(self, dt: float, values: np.ndarray, first_input: int, first_output: int) -> None:
         """For a caller that keeps its values in one C-contiguous float64 array (the FMU
         face): the inputs from ``values[first_input:first_input + 10]`` (:data:`INPUT_ORDER`,
         finite, as :meth:`set_input_vector` takes them), :meth:`advance` by ``dt``, the
         outputs to ``values[first_output:first_output + 19]`` (:data:`OUTPUT_NAMES` order),
-        both read and written as raw float64 (``struct``: no array conversion)."""
+        both read and written in place: one compiled call (kernels.step_values) unless the
+        step needs Python (a new step size, a refused ``command``, the brake cylinder)."""
         if values.dtype != _FLOAT64:
             raise TypeError(f"step_values needs a float64 array, got {values.dtype}")
+        if K.step_values(values, self.packed, dt, first_input, first_output) == 0:
+            return
         self.set_input_vector(list(_INPUT_RUN.unpack_from(values, 8 * first_input)))
         self.advance(dt)
-        _OUTPUT_RUN.pack_into(values, 8 * first_output, *self._output_tuple())
+        K.pack_outputs(self.packed, values, first_output)
 
     def outputs(self) -> dict:
         return dict(zip(OUTPUT_NAMES, self.output_values()))
+
+
+for _attr, _slot, _name in _PARAMETER_SLOTS:
+    setattr(TractionModel, _attr, _scalar(_slot, f"parameter '{_name}' (in the model's array)"))
+del _attr, _slot, _name

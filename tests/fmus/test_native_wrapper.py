@@ -1101,9 +1101,12 @@ def test_first_start_loads_the_kernels_shipped_in_the_fmu(built_fmus, tmp_path):
 _ANNOUNCE = r'''
 import importlib.util, sys, types
 sys.path.insert(0, sys.argv[1])
-from fmus.runtime.slave import _announce_compiles
-from fmus.traction.fmu_slave import TractionSlave
-TractionSlave(instance_name="t", resources="/tmp")    # no kernels: numba stays unimported
+from fmus.runtime.slave import ArraySlave, Var, _announce_compiles
+class Plain(ArraySlave):                            # a slave without kernels
+    @classmethod
+    def declare_variables(cls, defaults=None):
+        return [Var("x", "input", "1", "an input", 0.0)]
+Plain(instance_name="t", resources="/tmp")          # numba stays unimported
 assert "numba" not in sys.modules
 pkg = types.ModuleType("pkgx"); pkg.__path__ = []; sys.modules["pkgx"] = pkg
 mod = types.ModuleType("pkgx.kernels"); sys.modules["pkgx.kernels"] = mod
@@ -1123,8 +1126,8 @@ mod.g(2)                                           # a new specialisation: still
 
 def test_a_compile_is_announced_once_per_package(tmp_path):
     """The line a user sees while an FMU's kernels compile: on stderr, once per FMU
-    package and process, only for that package's kernels, only when numba compiles; an FMU
-    without kernels (the traction) does not import numba for it."""
+    package and process, only for that package's kernels, only when numba compiles; a slave
+    without kernels does not import numba for it."""
     proc = subprocess.run([sys.executable, "-c", _ANNOUNCE, str(REPO)], capture_output=True, text=True,
                           timeout=300)
     assert proc.returncode == 0, proc.stderr[-2000:]
