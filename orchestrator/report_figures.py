@@ -270,20 +270,37 @@ def default_keys() -> list:
     return keys + [("speed", True)]
 
 
+#: major ticks made per axis of a prepared figure (the default report's axes show 6-10)
+PREPARED_TICKS = 10
+
+
 def prepare(keys=None, stop=None) -> None:
-    """Build the figures of ``keys`` (default: :func:`default_keys`) and draw each once to
-    memory with stand-in data (its ticks made, the fonts' glyphs and the labels' mathtext
-    cached), then write one PNG to memory (the encoder imported); ``stop()`` true: no more."""
+    """Build the figures of ``keys`` (default: :func:`default_keys`) with their axes' ticks
+    made (:data:`PREPARED_TICKS` each) and draw to memory, with stand-in data, the first
+    of each kind and unit label (the fonts' glyphs and the labels' mathtext cached), then
+    write one PNG to memory (the encoder imported); ``stop()`` true: no more. Measured on
+    the 7 s run's 13 figures (CPU, load 2-4): drawing every prepared figure once took about
+    1.1 s more to prepare and saved about 0.1 s of the figures' 1.9 s after the run."""
     import io
 
     from matplotlib.image import imsave
 
     t = np.linspace(0.0, 1.0, 64)
     fig = None
-    for key in default_keys() if keys is None else keys:
+    drawn = set()
+    keys = default_keys() if keys is None else list(keys)
+    for key in keys:
         if stop is not None and stop():
             return
-        fig = _prepared(key)
+        prepared = _prepared(key)
+        for ax in prepared.fig.axes:
+            ax.xaxis.get_major_ticks(PREPARED_TICKS)
+            ax.yaxis.get_major_ticks(PREPARED_TICKS)
+        kind = key[:3:2] if key[0] == "time" else key[:1]          # a time figure's unit label
+        if kind in drawn:
+            continue
+        drawn.add(kind)
+        fig = prepared
         if key[0] == "time":
             fig.fill(1.0, {label: (t, t * (k + 1)) for k, label in enumerate(key[3])})
         elif key[0] == "stft":
