@@ -187,6 +187,41 @@ def cylinder_in_use(s):
 
 
 @njit(cache=True)
+def initialize(s):
+    """The state at the start from the inputs held (model.initialize, but the time and the
+    dead-time queue): the speed filter at the speed estimate, slip fractions 1, in speed
+    mode the integrator bumpless at the ``command``, the friction brake applied in steady
+    state, the torques at the set point (zero with a torque lag)."""
+    acc = 0.0
+    for j in range(N):
+        acc += s[TS.ROTOR_SPEED + j]
+    s[TS.SPEED_FILTERED] = acc / N * s[TS.RADIUS] / s[TS.RATIO]
+    for j in range(N):
+        s[TS.SLIP_FRACTION + j] = 1.0
+    s[TS.SLIP_ENGAGED] = 0.0
+    if s[TS.SPEED_MODE] != 0.0:
+        i = s[TS.COMMAND] - s[TS.KP] * (s[TS.SPEED_SETPOINT] - s[TS.SPEED_FILTERED])
+        s[TS.INTEGRATOR] = -1.0 if i < -1.0 else (1.0 if i > 1.0 else i)
+        s[TS.DEMAND] = controller_output(s)
+    else:
+        s[TS.DEMAND] = s[TS.COMMAND]
+    s[TS.FRICTION_ESTIMATE] = 0.0
+    brake_shares(s, s[TS.DEMAND], s[TS.SPEED_FILTERED])
+    s[TS.BRAKE_FRACTION] = fraction(s, s[TS.FRICTION_DEMAND])
+    s[TS.CYLINDER] = s[TS.BRAKE_FRACTION]
+    s[TS.FRICTION_ESTIMATE] = s[TS.FRICTION_FULL] * s[TS.CYLINDER]
+    brake_shares(s, s[TS.DEMAND], s[TS.SPEED_FILTERED])
+    if s[TS.TAU] == 0.0:
+        t0, t1, t2, t3 = set_point4(s, s[TS.SPEED_FILTERED])
+    else:
+        t0 = t1 = t2 = t3 = 0.0
+    s[TS.TORQUE] = t0
+    s[TS.TORQUE + 1] = t1
+    s[TS.TORQUE + 2] = t2
+    s[TS.TORQUE + 3] = t3
+
+
+@njit(cache=True)
 def advance_demand(s, dt):
     """First part of a step of ``dt`` (decay factors of ``dt`` in place): the speed filter
     and the demand (speed controller or command). Returns whether the cylinder must be

@@ -382,37 +382,16 @@ class TractionModel:
         integrator starts so that the demand is the ``command`` start value; the friction
         estimate starts at the friction demand (the brake applied in steady state)."""
         self.time = float(time)
-        self.speed_filtered = self.speed
-        self.slip_fraction = [1.0] * N_MOTORS
-        self._slip_engaged = False
-        if self.speed_mode:
-            i = self.command - self.kp * (self.speed_setpoint - self.speed_filtered)
-            self.integrator = -1.0 if i < -1.0 else (1.0 if i > 1.0 else i)
-            self.demand = self._controller_output()
-        else:
-            self.demand = self.command
-        self.friction_estimate = 0.0
-        self._brake_shares(self.demand, self.speed_filtered)
-        # the brake applied in steady state (the vehicle starts its cylinders at the demand)
-        self.brake_fraction = self._fraction(self.friction_demand)
-        self._cylinder = self.brake_fraction
-        self.friction_estimate = self.friction_full * self._cylinder
-        self._brake_shares(self.demand, self.speed_filtered)
+        K.initialize(self.packed)
         self._sent = deque([(-math.inf, self.brake_fraction)])
         self.packed[TS.N_SENT] = len(self._sent)
-        self.torque = self.set_point() if self.tau == 0.0 else [0.0] * N_MOTORS
         self._initialized = True
 
     def advance(self, dt: float) -> None:
         """Advance the torques over one step with the set point of the current inputs."""
         s = self.packed
         if dt != s[TS.DT]:
-            if not (dt > 0.0 and math.isfinite(dt)):
-                raise ModelInputError(f"communication step {dt!r} s must be a positive finite number")
-            # the decay factors of this step size, computed once
-            s[TS.DECAY_V] = math.exp(-dt / self.tau_v) if self.tau_v != 0.0 else 0.0
-            s[TS.DECAY_T] = math.exp(-dt / self.tau) if self.tau != 0.0 else 0.0
-            s[TS.DT] = dt
+            self._set_step(dt)
         if not self._initialized:
             raise ModelInputError("advance: initialize() was not called")
         dt = float(dt)
@@ -422,6 +401,15 @@ class TractionModel:
         if K.advance_demand(s, dt):
             self._model_cylinder(dt)
         K.advance_torque(s, dt)      # slip control, set point, brake demand sent, torques
+
+    def _set_step(self, dt: float) -> None:
+        """The decay factors of the step size ``dt`` (a positive finite number), computed once."""
+        if not (dt > 0.0 and math.isfinite(dt)):
+            raise ModelInputError(f"communication step {dt!r} s must be a positive finite number")
+        s = self.packed
+        s[TS.DECAY_V] = math.exp(-dt / self.tau_v) if self.tau_v != 0.0 else 0.0
+        s[TS.DECAY_T] = math.exp(-dt / self.tau) if self.tau != 0.0 else 0.0
+        s[TS.DT] = dt
 
     def set_input_vector(self, x) -> None:
         """All inputs at once, in the FMU's order (:data:`INPUT_ORDER`): rotor speeds 1..4,
@@ -476,8 +464,13 @@ class TractionModel:
         step needs Python (a new step size, a refused ``command``, the brake cylinder)."""
         if values.dtype != _FLOAT64:
             raise TypeError(f"step_values needs a float64 array, got {values.dtype}")
-        if K.step_values(values, self.packed, dt, first_input, first_output) == 0:
+        s = self.packed
+        if K.step_values(values, s, dt, first_input, first_output) == 0:
             return
+        if dt != s[TS.DT] and dt > 0.0 and math.isfinite(dt) and self._initialized:
+            self._set_step(dt)                          # a new step size: its decay factors
+            if K.step_values(values, s, dt, first_input, first_output) == 0:
+                return
         self.set_input_vector(list(_INPUT_RUN.unpack_from(values, 8 * first_input)))
         self.advance(dt)
         K.pack_outputs(self.packed, values, first_output)

@@ -1,12 +1,20 @@
 """The traction FMU: complete model description, FMI behaviour, refusals through the logger."""
 from __future__ import annotations
 
+import json
 import math
+import os
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
 
 import pytest
 from fmpy import read_model_description
 
 from orchestrator.validate import validate_fmu
+
+REPO = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture(scope="module")
@@ -84,3 +92,61 @@ def test_parameter_change_through_fmi(fmu):
     res = _run(fmu, {"traction.max_effort": 80e3, "gear.efficiency": 1.0})
     assert res["motor1.torque"][0] == pytest.approx(8000 * 0.42 / (4 * 5.35), rel=1e-12)
     assert math.isfinite(res["motor1.torque"][-1])
+
+
+# -- compiled kernels: shipped in the FMU, a compile announced ------------------------------
+_FIRST_START = r'''
+import json, sys
+from fmpy import simulate_fmu
+res = simulate_fmu(sys.argv[1], stop_time=3e-4, step_size=1e-4, output_interval=1e-4)
+from numba.core.registry import CPUDispatcher
+stats = {}
+for name, mod in list(sys.modules.items()):
+    if name.startswith("metro_traction_") and name.endswith(".traction.kernels"):
+        for attr, f in vars(mod).items():
+            if isinstance(f, CPUDispatcher) and f.signatures:
+                stats[attr] = [sum(f.stats.cache_hits.values()), sum(f.stats.cache_misses.values())]
+print("STATS " + json.dumps({"kernels": stats, "torque": float(res["motor1.torque"][-1])}))
+'''
+
+
+def _first_start(fmu, cache):
+    env = dict(os.environ, METRO_COSIM_CACHE=str(cache), PYTHONPATH=str(REPO))
+    env.pop("NUMBA_CACHE_DIR", None)
+    proc = subprocess.run([sys.executable, "-c", _FIRST_START, str(fmu)], capture_output=True, text=True,
+                          env=env, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    return json.loads(proc.stdout.split("STATS ", 1)[1]), proc.stderr
+
+
+#: the standstill torque of the default start (the ramp's start: f_min F_0), per motor
+STANDSTILL_TORQUE = 6500 * 0.42 / (4 * 5.35 * 0.975)
+
+
+def test_first_start_loads_the_kernels_shipped_in_the_fmu(fmu, tmp_path):
+    """A first start (the cache folder empty): the traction FMU's kernels come from the
+    numba caches the build put into the FMU (every kernel called a cache hit, none
+    compiled), nothing is printed about compiling; the common run calls three of them."""
+    with zipfile.ZipFile(fmu) as z:
+        shipped = [n for n in z.namelist() if n.endswith(".nbi")]
+    assert any("/traction/__pycache__/kernels.step_values-" in n for n in shipped)
+    res, stderr = _first_start(fmu, tmp_path / "empty")
+    assert res["torque"] == pytest.approx(STANDSTILL_TORQUE, rel=1e-12)
+    assert set(res["kernels"]) == {"initialize", "pack_outputs", "step_values"}
+    assert {k: v for k, v in res["kernels"].items() if v[1] or not v[0]} == {}
+    assert "compiling" not in stderr
+
+
+def test_first_start_without_shipped_kernels_announces_the_compile(fmu, tmp_path):
+    """The same FMU without its numba caches: the kernels compile at the first start, and
+    the user is told so once, on stderr."""
+    bare = tmp_path / "traction.fmu"
+    with zipfile.ZipFile(fmu) as src, zipfile.ZipFile(bare, "w", zipfile.ZIP_DEFLATED) as dst:
+        for item in src.infolist():
+            if not item.filename.endswith((".nbi", ".nbc")):
+                dst.writestr(item, src.read(item.filename))
+    res, stderr = _first_start(bare, tmp_path / "empty")
+    assert res["torque"] == pytest.approx(STANDSTILL_TORQUE, rel=1e-12)
+    assert all(v[1] >= 1 for v in res["kernels"].values()), res
+    assert [line for line in stderr.splitlines() if "compiling" in line] == [
+        "metro-cosim: compiling the traction kernels (first start, cached for later runs)..."]
