@@ -1,7 +1,7 @@
 """Compiled steps of the traction model (numba, cached on disk; no fastmath).
 
 The traction model (model.py) keeps its parameters and state in one float64 array
-(``TractionModel._fb``, slots :class:`TS`); the functions here are its arithmetic, written
+(``TractionModel.packed``, slots :class:`TS`); the functions here are its arithmetic, written
 in the order of operations of the model's equations (model.py's docstring) so that every
 result is the same IEEE double whether a step runs here or, for the parts that stay in
 Python (the friction estimate's dead-time queue, the exponential decay factors), there.

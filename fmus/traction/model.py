@@ -126,8 +126,6 @@ INPUT_ORDER = ROTOR_SPEED.names() + [COMMAND.name(), SPEED_SETPOINT[0]] + [n for
 #: :meth:`TractionModel.step_values` (its Python path): the inputs as a run of native float64
 _INPUT_RUN = struct.Struct(f"@{len(INPUT_ORDER)}d")
 _FLOAT64 = np.dtype(np.float64)
-
-
 assert len(INPUT_ORDER) == K.N_IN and len(OUTPUTS) == K.N_OUT
 
 #: The common step compiled, for a caller that steps a model with its values in one float64
@@ -212,7 +210,7 @@ class TractionModel:
         v = self.parameters.values
         #: parameters, inputs and state, one float64 array (slots kernels.TS)
         self.packed = np.zeros(len(TS))
-        for attr, slot, name in _PARAMETER_SLOTS:
+        for _, slot, name in _PARAMETER_SLOTS:
             self.packed[slot] = float(v[name])
         self.ratio = float(v["gear.gear_teeth"]) / float(v["gear.pinion_teeth"])
         self.speed_mode = int(v["traction.mode"]) == MODE_SPEED
