@@ -52,14 +52,26 @@ def _figure(size):
     return fig
 
 
-def _save(fig, path) -> None:
+def _save(fig, path, laid_out=None) -> bool:
     """Lay the figure out, render it once and write the PNG (what ``savefig`` does, but
-    ``savefig`` renders a second time)."""
+    ``savefig`` renders a second time); ``laid_out()`` (after the layout) false: neither
+    rendered nor written (False returned)."""
     from matplotlib.image import imsave
 
     fig.tight_layout()
+    if laid_out is not None and not laid_out():
+        return False
     fig.canvas.draw()
     imsave(path, fig.canvas.buffer_rgba(), format="png", origin="upper", dpi=DPI, pil_kwargs=PNG_OPTIONS)
+    return True
+
+
+def _title(ax, title: str, fixed: bool) -> None:
+    """``fixed``: the title at the top of the axes (y = 1), where matplotlib's automatic
+    placement puts it unless an axis shows an offset text or labels above the axes (none
+    of ours has top labels; :func:`_render` checks the offset texts); the automatic
+    placement is measured in the layout and again in the rendering: 7-16 ms a figure."""
+    ax.set_title(title, **({"y": 1.0} if fixed else {}))
 
 
 def _subplotpars(fig) -> dict:
@@ -75,18 +87,19 @@ def _subplotpars(fig) -> dict:
 class _TimeFigure:
     """Signals over time (see :func:`time_figure`)."""
 
-    def __init__(self, title: str, unit: str, labels: tuple):
+    def __init__(self, title: str, unit: str, labels: tuple, fixed_title: bool = True):
         self.fig = fig = _figure((8, 4))
         self.subplotpars = _subplotpars(fig)
         self.ax = ax = fig.subplots()
         self.lines = [ax.plot([], [], lw=0.6, label=label)[0] for label in labels]
         ax.set_xlabel("time [s]")
         ax.set_ylabel(unit)
-        ax.set_title(title)
+        _title(ax, title, fixed_title)
         ax.grid(True, alpha=0.3)
         if len(labels) > 1:
-            # a fixed place: loc="best" tests the legend against every point
-            ax.legend(fontsize=7, ncol=min(4, len(labels)), loc="upper right")
+            # a fixed place: loc="best" tests the legend against every point; inside the
+            # axes it cannot move tight_layout's margins, so the layout does not measure it
+            ax.legend(fontsize=7, ncol=min(4, len(labels)), loc="upper right").set_in_layout(False)
 
     def fill(self, scale: float, lines: dict, **static) -> None:
         for artist, (x, y) in zip(self.lines, lines.values()):
@@ -98,7 +111,7 @@ class _TimeFigure:
 class _StftFigure:
     """A short-time Fourier transform map (see :func:`stft_figure`)."""
 
-    def __init__(self, title: str, with_mesh_line: bool):
+    def __init__(self, title: str, with_mesh_line: bool, fixed_title: bool = True):
         from matplotlib.cm import ScalarMappable
         from matplotlib.colors import Normalize
 
@@ -113,10 +126,10 @@ class _StftFigure:
             for h, style in ((1, "-"), (2, "--"), (3, ":")):
                 self.lines += ax.plot([], [], style, color="w", lw=1.0,
                                       label=f"{h} x mesh frequency" if h > 1 else "mesh frequency")
-            ax.legend(fontsize=7, loc="upper left")
+            ax.legend(fontsize=7, loc="upper left").set_in_layout(False)     # inside the axes
         ax.set_xlabel("time [s]")
         ax.set_ylabel("frequency [Hz]")
-        ax.set_title(title)
+        _title(ax, title, fixed_title)
 
     def fill(self, f, tt, s, fs: float, t_span, mesh_line=None, **static) -> None:
         ax = self.ax
@@ -141,14 +154,14 @@ class _StftFigure:
 class _SpeedFigure:
     """Speed and tractive effort (see :func:`speed_figure`)."""
 
-    def __init__(self, with_effort: bool):
+    def __init__(self, with_effort: bool, fixed_title: bool = True):
         self.fig = fig = _figure((8, 4))
         self.subplotpars = _subplotpars(fig)
         self.ax = ax = fig.subplots()
         (self.speed,) = ax.plot([], [], color="k", lw=1.2, label="speed")
         ax.set_xlabel("time [s]")
         ax.set_ylabel("speed [km/h]")
-        ax.set_title("Speed")
+        _title(ax, "Speed", fixed_title)
         ax.grid(True, alpha=0.3)
         self.ax2 = self.effort = None
         if with_effort:
@@ -181,12 +194,12 @@ def _key(kind: str, args: dict) -> tuple:
     return ("speed", args.get("effort") is not None)
 
 
-def _build(key: tuple):
+def _build(key: tuple, fixed_title: bool = True):
     if key[0] == "time":
-        return _TimeFigure(key[1], key[2], key[3])
+        return _TimeFigure(key[1], key[2], key[3], fixed_title)
     if key[0] == "stft":
-        return _StftFigure(key[1], key[2])
-    return _SpeedFigure(key[1])
+        return _StftFigure(key[1], key[2], fixed_title)
+    return _SpeedFigure(key[1], fixed_title)
 
 
 def _prepared(key: tuple):
@@ -199,12 +212,22 @@ def _prepared(key: tuple):
     return fig
 
 
+def _no_offset_text(fig) -> bool:
+    """Whether no y axis of ``fig`` shows an offset text (known once laid out)."""
+    return not any(ax.yaxis.offsetText.get_text() for ax in fig.axes)
+
+
 def _render(kind: str, path, args: dict) -> None:
-    prepared = _prepared(_key(kind, args))
+    key = _key(kind, args)
+    prepared = _prepared(key)
     prepared.fill(**args)
     # tight_layout from where a new figure starts: the same layout, to the pixel, as a new figure's
     prepared.fig.subplots_adjust(**prepared.subplotpars)
-    _save(prepared.fig, path)
+    if not _save(prepared.fig, path, lambda: _no_offset_text(prepared.fig)):
+        # an offset text (at the axes' top left) the title may have to clear: placed by matplotlib
+        fresh = _build(key, fixed_title=False)
+        fresh.fill(**args)
+        _save(fresh.fig, path)
 
 
 def time_figure(path, title: str, unit: str, scale: float, lines: dict) -> None:

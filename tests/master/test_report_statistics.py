@@ -418,6 +418,47 @@ def test_a_prepared_figure_draws_the_pixels_of_a_new_one(tmp_path):
     assert not np.array_equal(pixels(other, "prepared"), new[0])
 
 
+def test_the_fixed_title_is_where_matplotlib_places_it(tmp_path):
+    """The figures' titles sit at the top of the axes (no automatic placement: it is
+    measured twice a figure): the same pixels as matplotlib's automatic placement for a
+    time figure, an STFT map and the speed figure; a figure whose y axis shows an offset
+    text, which a long title must clear, is drawn with the automatic placement (fixed,
+    the title would sit lower: other pixels)."""
+    from PIL import Image
+
+    import orchestrator.report_figures as rf
+
+    rng = np.random.default_rng(6)
+    t = np.linspace(0.0, 7.0, 2190)
+    f, tt = np.linspace(0.0, 5000.0, 129), np.linspace(0.05, 6.95, 60)
+    offset = {"kind": "time", "path": "offset.png", "title": "A long title " * 9, "unit": "force [kN]",
+              "scale": 1e-3, "lines": {"wheel1.contact_force": (t, 7e7 + rng.standard_normal(t.size))}}
+    jobs = [{"kind": "time", "path": "time.png", "title": "Contact force", "unit": "force [kN]", "scale": 1e-3,
+             "lines": {f"wheel{k}.contact_force": (t, 7e4 + 3e4 * rng.standard_normal(t.size)) for k in (1, 2)}},
+            {"kind": "stft", "path": "stft.png", "title": "Motor 1", "f": f, "tt": tt,
+             "s": np.abs(rng.standard_normal((f.size, tt.size))), "fs": 1e4, "t_span": (0.0, 7.0),
+             "mesh_line": (t, 40.0 * t)},
+            {"kind": "speed", "path": "speed.png", "speed": (t, 0.9 * t), "effort": (t, 1e5 - 1e3 * t)}, offset]
+
+    def pixels(path):
+        return np.asarray(Image.open(path).convert("RGBA"))
+
+    def args(job):
+        return {k: v for k, v in job.items() if k not in ("kind", "path")}
+
+    for job in jobs:
+        auto = rf._build(rf._key(job["kind"], job), fixed_title=False)
+        auto.fill(**args(job))
+        assert rf._save(auto.fig, tmp_path / ("auto_" + job["path"]))
+        assert (job is offset) == bool(auto.ax.yaxis.offsetText.get_text()), job["kind"]
+        rf.draw(dict(job, path=tmp_path / job["path"]))
+        assert np.array_equal(pixels(tmp_path / job["path"]), pixels(tmp_path / ("auto_" + job["path"]))), job["kind"]
+    fixed = rf._build(rf._key("time", offset), fixed_title=True)
+    fixed.fill(**args(offset))
+    assert rf._save(fixed.fig, tmp_path / "fixed_offset.png")
+    assert not np.array_equal(pixels(tmp_path / "fixed_offset.png"), pixels(tmp_path / "auto_offset.png"))
+
+
 def test_both_figure_servers_draw_the_default_report_with_mathtext_labels(tmp_path):
     """The second figure server is forked from the first once it has prepared the figures:
     it must not read glyphs through the fonts it inherited (a shared file offset: FreeType
