@@ -318,7 +318,11 @@ def step_values(values, s, dt, first_input, first_output):
     """The FMU's common step: the inputs from ``values[first_input:first_input + 10]``
     (model.INPUT_ORDER, finite: the FMU has checked them), a step of ``dt``, the outputs to
     ``values[first_output:first_output + 19]``. Returns 0 when done, 1 (nothing read or
-    changed) when the step needs the model's Python path (see the module docstring)."""
+    changed) when the step needs the model's Python path (see the module docstring) or
+    either run does not lie within ``values``."""
+    n = values.shape[0]
+    if not (0 <= first_input <= n - N_IN and 0 <= first_output <= n - N_OUT):
+        return 1
     if s[TS.INITIALIZED] == 0.0 or dt != s[TS.DT] or cylinder_in_use(s):
         return 1
     c = values[first_input + 4]

@@ -460,11 +460,15 @@ class TractionModel:
         outputs to ``values[first_output:first_output + 19]`` (:data:`OUTPUT_NAMES` order),
         both read and written in place: one compiled call (kernels.step_values) unless the
         step needs Python (a new step size, a refused ``command``, the brake cylinder)."""
-        if values.dtype != _FLOAT64:
-            raise TypeError(f"step_values needs a float64 array, got {values.dtype}")
+        if values.dtype != _FLOAT64 or values.ndim != 1:
+            raise TypeError(f"step_values needs a 1-d float64 array, got {values.ndim}-d {values.dtype}")
         s = self.packed
         if K.step_values(values, s, dt, first_input, first_output) == 0:
             return
+        n = len(values)
+        if not (0 <= first_input <= n - K.N_IN and 0 <= first_output <= n - K.N_OUT):
+            raise IndexError(f"step_values: {K.N_IN} inputs from {first_input} and {K.N_OUT} outputs from "
+                             f"{first_output} do not lie within the {n} values")
         if dt != s[TS.DT] and dt > 0.0 and math.isfinite(dt) and self._initialized:
             self._set_step(dt)                          # a new step size: its decay factors
             if K.step_values(values, s, dt, first_input, first_output) == 0:

@@ -165,3 +165,22 @@ def test_a_pickled_model_continues_bit_identical():
             m.set_input_vector(_inputs(n, 1.5 - 0.01 * n, -1.0 if n < 120 else 0.0))
             m.advance(1e-3)
         assert bits(a.output_values()) == bits(b.output_values()) and list(a._sent) == list(b._sent)
+
+
+@pytest.mark.parametrize("first_input,first_output", [(-1, 20), (31, 20), (3, 22), (3, -1)])
+def test_runs_outside_the_value_array_are_refused(first_input, first_output):
+    """A caller's indices that put the inputs or the outputs outside its array: the compiled
+    step writes nothing (it returns 1), step_values says so."""
+    m = TractionModel()
+    m.set_input_vector(_inputs(0, 5.0, 0.5))
+    m.initialize()
+    m.advance(1e-4)
+    values = np.zeros(40)
+    values[3:13] = _inputs(1, 5.0, 0.5)
+    state, before = m.packed.copy(), values.copy()
+    assert step_compiled(values, m.packed, 1e-4, first_input, first_output) == 1
+    assert bits(m.packed) == bits(state) and bits(values) == bits(before)
+    with pytest.raises(IndexError, match=rf"10 inputs from {first_input} and 19 outputs from {first_output} "
+                                         r"do not lie within the 40 values"):
+        m.step_values(1e-4, values, first_input, first_output)
+    assert bits(m.packed) == bits(state)
