@@ -12,10 +12,12 @@ The servers are started once per process and kept for later reports. :func:`pres
 starts them while the run goes (the results writer asks for it when the recorded
 columns hold the report's, :mod:`orchestrator.results.writer`): at :data:`PRESTART_NICE`
 and Linux's SCHED_IDLE policy (below the run's own processes; until the first job) they import matplotlib and prepare the default report's
-figures (:func:`prepare`: figures, axes, colour bars, titles, labels, grids, line artists
-and legends built and drawn once to memory with stand-in data), so that once the last row
-is written a figure only gets its data, its layout (``tight_layout`` from a new figure's
-subplot parameters: the same pixels as a figure built afresh) and one rendering. Messages
+figures (:func:`prepare`: figures, axes and their ticks, colour bars, titles, labels,
+grids, line artists and legends built, the first of each kind drawn to memory with
+stand-in data), so that once the last row is written a figure only gets its data, its
+layout (``tight_layout`` from a new figure's subplot parameters: the same pixels as a
+figure built afresh; titles at the axes' top, where matplotlib's automatic placement puts
+them: :func:`_title`) and one rendering. Messages
 (``multiprocessing.connection`` frames): master -> server a pickled job, server -> master
 ``D`` + pickle of (file name, seconds) or ``O`` + pickle of (errno, text, file name) for a
 file it could not write, ``E`` + text on another error. A server ends at EOF on its pipe.
