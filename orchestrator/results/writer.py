@@ -102,7 +102,8 @@ class WriterProcess:
         maps, the envelopes); off for runs without figures (``--no-report``, study cases),
         which would only pay for them. True by default. Set true before :meth:`begin`, the
         writer is told at once (``P``: it imports the STFT's modules while the master
-        initialises)."""
+        initialises) and the figure processes start at once (at low priority), whatever the
+        columns."""
         return self._figures_wanted is not False
 
     @figures_wanted.setter
@@ -113,6 +114,10 @@ class WriterProcess:
                 self._send(b"P")
             except WriterFailed:           # said again by the next message
                 pass
+            # the figure processes now too: at SCHED_IDLE they take only what the master and
+            # the writer leave of the cores while the master initialises, and have prepared
+            # the figures before the last step more often than started at F
+            _report_wanted()
         self._figures_wanted = wanted
 
     @staticmethod
