@@ -9,8 +9,9 @@ FD_OUT FD_IN2 FD_OUT2``, one started, the second forked from it once matplotlib 
 imported), each taking the next job as soon as it is done with the last.
 
 The servers are started once per process and kept for later reports. :func:`prestart`
-starts them while the run goes (the results writer asks for it when the recorded
-columns hold the report's, :mod:`orchestrator.results.writer`): at :data:`PRESTART_NICE`
+starts them while the run goes (:mod:`orchestrator.results.writer`: when the recorder's
+writer process is told the report draws figures, while the master initialises, or when
+the writer sees the report's columns): at :data:`PRESTART_NICE`
 and Linux's SCHED_IDLE policy (below the run's own processes; until the first job) they import matplotlib and prepare the default report's
 figures (:func:`prepare`: figures, axes and their ticks, colour bars, titles, labels,
 grids, line artists and legends built, the first of each kind drawn to memory with

@@ -21,10 +21,11 @@ and, when the columns hold the report's, ``F`` after ``S`` (the report's figure 
 may start; only when figures are drawn) and ``R`` + pickle of the report's statistics over every block
 (:mod:`orchestrator.results.statistics`) before ``Z``. Recorder -> writer ``P`` (before ``S``,
 sent when :attr:`WriterProcess.figures_wanted` is set true, i.e. while the master
-initialises): the report draws figures, so the writer imports what the STFT maps need
+initialises; the recorder's side then starts the figure processes too): the report draws
+figures, so the writer imports what the STFT maps need
 (:func:`~orchestrator.results.statistics.preload`: ``scipy.signal``, about a second of CPU)
 now, not in the first blocks, where the import's thread ran beside the CSV formatting
-(whose Arrow kernels release the GIL) and took the master's core.
+(whose Arrow kernels release the GIL) and could take the master's core.
 On EOF without ``Q`` (the main process died) the writer also writes the rows of the block
 being filled, then closes the files. While it has the files open it holds an exclusive
 ``flock`` on each: ``metro-cosim resume`` waits for it before it cuts them back.
