@@ -289,6 +289,16 @@ def advance_torque(s, dt):
 
 
 @njit(cache=True)
+def advance_common(s, dt):
+    """:func:`advance_demand`, then :func:`advance_torque` unless the cylinder must be
+    modelled between them: returns 1 then (the second part left to the caller), else 0."""
+    if advance_demand(s, dt):
+        return 1
+    advance_torque(s, dt)
+    return 0
+
+
+@njit(cache=True)
 def pack_outputs(s, out, first):
     """The outputs (model.OUTPUT_NAMES order) into ``out[first:first + 19]``."""
     total = 0.0

@@ -126,6 +126,7 @@ INPUT_ORDER = ROTOR_SPEED.names() + [COMMAND.name(), SPEED_SETPOINT[0]] + [n for
 #: :meth:`TractionModel.step_values` (its Python path): the inputs as a run of native float64
 _INPUT_RUN = struct.Struct(f"@{len(INPUT_ORDER)}d")
 _FLOAT64 = np.dtype(np.float64)
+_DT = int(TS.DT)
 assert len(INPUT_ORDER) == K.N_IN and len(OUTPUTS) == K.N_OUT
 
 #: The common step compiled, for a caller that steps a model with its values in one float64
@@ -147,33 +148,39 @@ def _floats(x) -> list:
 
 def _scalar(slot: TS, doc: str) -> property:
     """An attribute stored in the model's array at ``slot`` (read as a Python float)."""
+    i = int(slot)           # a plain int indexes faster than the IntEnum member
+
     def get(self):
-        return float(self.packed[slot])
+        return self.packed.item(i)
 
     def set(self, x):
-        self.packed[slot] = x
+        self.packed[i] = x
 
     return property(get, set, doc=doc)
 
 
 def _flag(slot: TS, doc: str) -> property:
     """A bool attribute stored as 1.0 / 0.0 at ``slot``."""
+    i = int(slot)
+
     def get(self):
-        return bool(self.packed[slot] != 0.0)
+        return self.packed.item(i) != 0.0
 
     def set(self, x):
-        self.packed[slot] = 1.0 if x else 0.0
+        self.packed[i] = 1.0 if x else 0.0
 
     return property(get, set, doc=doc)
 
 
 def _four(slot: TS, doc: str) -> property:
     """Four values of motors / wheelsets 1..4 from ``slot`` (read as a list of floats)."""
+    i, j = int(slot), int(slot) + N_MOTORS
+
     def get(self):
-        return self.packed[slot:slot + N_MOTORS].tolist()
+        return self.packed[i:j].tolist()
 
     def set(self, x):
-        self.packed[slot:slot + N_MOTORS] = x
+        self.packed[i:j] = x
 
     return property(get, set, doc=doc)
 
@@ -388,17 +395,18 @@ class TractionModel:
     def advance(self, dt: float) -> None:
         """Advance the torques over one step with the set point of the current inputs."""
         s = self.packed
-        if dt != s[TS.DT]:
+        if dt != s.item(_DT):
             self._set_step(dt)
         if not self._initialized:
             raise ModelInputError("advance: initialize() was not called")
         dt = float(dt)
-        # the speed filter and the demand; then the friction force the demand sent so far
-        # produces over this step: the vehicle holds the demand it received at the start of
-        # the step, delayed by the dead time
-        if K.advance_demand(s, dt):
+        # the speed filter and the demand, then slip control, set point, brake demand sent,
+        # torques; between them, when the cylinder is in use, the friction force the demand
+        # sent so far produces over this step: the vehicle holds the demand it received at
+        # the start of the step, delayed by the dead time
+        if K.advance_common(s, dt):
             self._model_cylinder(dt)
-        K.advance_torque(s, dt)      # slip control, set point, brake demand sent, torques
+            K.advance_torque(s, dt)
 
     def _set_step(self, dt: float) -> None:
         """The decay factors of the step size ``dt`` (a positive finite number), computed once."""
