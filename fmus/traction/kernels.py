@@ -344,7 +344,6 @@ def step_values(values, s, dt, first_input, first_output):
     if c != s[TS.COMMAND]:     # as model.set_input_vector: -0.0 does not replace 0.0
         s[TS.COMMAND] = c
     s[TS.SPEED_SETPOINT] = values[first_input + 5]
-    advance_demand(s, dt)      # the cylinder stays unused: advance_demand does not touch it
-    advance_torque(s, dt)
+    advance_common(s, dt)      # 0: the cylinder stays unused (advance_demand does not touch it)
     pack_outputs(s, values, first_output)
     return 0

@@ -98,15 +98,22 @@ def test_parameter_change_through_fmi(fmu):
 _FIRST_START = r'''
 import json, sys
 from fmpy import simulate_fmu
-res = simulate_fmu(sys.argv[1], stop_time=3e-4, step_size=1e-4, output_interval=1e-4)
 from numba.core.registry import CPUDispatcher
-stats = {}
-for name, mod in list(sys.modules.items()):
-    if name.startswith("metro_traction_") and name.endswith(".traction.kernels"):
-        for attr, f in vars(mod).items():
-            if isinstance(f, CPUDispatcher) and f.signatures:
-                stats[attr] = [sum(f.stats.cache_hits.values()), sum(f.stats.cache_misses.values())]
-print("STATS " + json.dumps({"kernels": stats, "torque": float(res["motor1.torque"][-1])}))
+def stats():
+    out = {}
+    for name, mod in list(sys.modules.items()):
+        if name.startswith("metro_traction_") and name.endswith(".traction.kernels"):
+            for attr, f in vars(mod).items():
+                if isinstance(f, CPUDispatcher) and f.signatures:
+                    out[attr] = [sum(f.stats.cache_hits.values()), sum(f.stats.cache_misses.values())]
+    return out
+res = simulate_fmu(sys.argv[1], stop_time=3e-4, step_size=1e-4, output_interval=1e-4)
+common = stats()
+# full braking at 1.2 m/s, below the fade: the friction brake and its modelled cylinder
+brake = simulate_fmu(sys.argv[1], stop_time=0.01, step_size=1e-4, output_interval=1e-3,
+                     start_values={"command": -1.0, **{f"motor{i}.rotor_speed": 15.0 for i in range(1, 5)}})
+print("STATS " + json.dumps({"kernels": common, "torque": float(res["motor1.torque"][-1]), "all": stats(),
+                             "estimate": float(brake["traction.friction_brake_estimate"][-1])}))
 '''
 
 
@@ -126,14 +133,23 @@ STANDSTILL_TORQUE = 6500 * 0.42 / (4 * 5.35 * 0.975)
 def test_first_start_loads_the_kernels_shipped_in_the_fmu(fmu, tmp_path):
     """A first start (the cache folder empty): the traction FMU's kernels come from the
     numba caches the build put into the FMU (every kernel called a cache hit, none
-    compiled), nothing is printed about compiling; the common run calls three of them."""
+    compiled), nothing is printed about compiling; the common run calls three of them. The
+    FMU ships every kernel of the module (those its Python path calls, e.g. while the brake
+    cylinder is modelled, too: compiled at build time as callees of these three)."""
+    from numba.core.registry import CPUDispatcher
+
+    from fmus.traction import kernels
+
     with zipfile.ZipFile(fmu) as z:
-        shipped = [n for n in z.namelist() if n.endswith(".nbi")]
-    assert any("/traction/__pycache__/kernels.step_values-" in n for n in shipped)
+        shipped = {n.rsplit("/", 1)[1].split(".")[1].rsplit("-", 1)[0] for n in z.namelist()
+                   if n.endswith(".nbi") and "/traction/__pycache__/kernels." in n}
+    assert shipped == {name for name, f in vars(kernels).items() if isinstance(f, CPUDispatcher)}
     res, stderr = _first_start(fmu, tmp_path / "empty")
     assert res["torque"] == pytest.approx(STANDSTILL_TORQUE, rel=1e-12)
     assert set(res["kernels"]) == {"initialize", "pack_outputs", "step_values"}
-    assert {k: v for k, v in res["kernels"].items() if v[1] or not v[0]} == {}
+    # braking with the cylinder modelled (Python between two compiled calls): loaded too
+    assert res["estimate"] > 0.0 and {"advance_common", "advance_torque"} <= set(res["all"])
+    assert {k: v for k, v in res["all"].items() if v[1] or not v[0]} == {}
     assert "compiling" not in stderr
 
 
@@ -147,6 +163,6 @@ def test_first_start_without_shipped_kernels_announces_the_compile(fmu, tmp_path
                 dst.writestr(item, src.read(item.filename))
     res, stderr = _first_start(bare, tmp_path / "empty")
     assert res["torque"] == pytest.approx(STANDSTILL_TORQUE, rel=1e-12)
-    assert all(v[1] >= 1 for v in res["kernels"].values()), res
+    assert all(v[1] >= 1 for v in res["all"].values()), res
     assert [line for line in stderr.splitlines() if "compiling" in line] == [
         "metro-cosim: compiling the traction kernels (first start, cached for later runs)..."]
