@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import ctypes
 import math
+import shutil
 import subprocess
 import sys
 import zipfile
@@ -58,9 +59,12 @@ def _built(path: Path, unzip: Path) -> Built:
 
 
 @pytest.fixture(scope="module")
-def drive(tmp_path_factory) -> Built:
+def drive(built_fmus, tmp_path_factory) -> Built:
+    """A copy of the session's drive.fmu (build_drive_fmu with its defaults, as `metro-cosim
+    build` makes it), extracted."""
     out = tmp_path_factory.mktemp("drive")
-    return _built(build_drive_fmu(out), out / "unzipped")
+    fmu = shutil.copy2(built_fmus / "drive.fmu", out / "drive.fmu")
+    return _built(Path(fmu), out / "unzipped")
 
 
 class Drive:

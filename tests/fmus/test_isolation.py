@@ -34,6 +34,7 @@ from pathlib import Path
 import pytest
 
 from orchestrator.build import add_kernel_caches_from, build_fmu
+from tests.support.builds import fmi_binaries_of
 
 LIGHT_MASS = 30000.0
 HEAVY_MASS = 36040.0  # the default car body mass
@@ -198,9 +199,11 @@ def light_vehicle_fmu(built_fmus, tmp_path_factory):
     """A vehicle FMU built with another parameter default (carbody.mass = 30 t), shipping
     the compiled kernels of the default build (the same sources; renamed for its own
     package by :func:`orchestrator.build.add_kernel_caches_from`, so its first start
-    loads them instead of compiling)."""
+    loads them instead of compiling) and the default build's FMI binaries (they depend on
+    the model identifier only: not compiled again)."""
     out = tmp_path_factory.mktemp("light")
-    fmu = build_fmu("vehicle", out, defaults={"carbody.mass": LIGHT_MASS}, fmu_path=out / "vehicle_light.fmu")
+    fmu = build_fmu("vehicle", out, defaults={"carbody.mass": LIGHT_MASS}, fmu_path=out / "vehicle_light.fmu",
+                    wrappers=fmi_binaries_of([built_fmus / "vehicle.fmu"], out / "wrappers"))
     add_kernel_caches_from(fmu, built_fmus / "vehicle.fmu")
     return fmu
 

@@ -35,6 +35,7 @@ from fmpy.fmi2 import FMU2Slave  # noqa: E402
 from fmus.runtime.flags import c_defines  # noqa: E402
 from fmus.runtime.wrapper import (HERE as NATIVE_DIR, WrapperBuildError, compile_wrapper,  # noqa: E402
                                   find_compiler, install_into_fmu)
+from tests.support.builds import fmi_binaries_of  # noqa: E402
 from tests.support.fmi import ROOT as REPO, LogRecorder  # noqa: E402
 
 MODEL_ID = "metro_vehicle"
@@ -155,12 +156,13 @@ def run_driver(*args, timeout=300):
 
 # -- fixtures -----------------------------------------------------------------------------
 @pytest.fixture(scope="module")
-def ctx(tmp_path_factory):
+def ctx(tmp_path_factory, built_fmus):
     from orchestrator.build import build_fmu
 
     d = tmp_path_factory.mktemp("native_wrapper")
-    # The build installs our wrapper; the reference gets pythonfmu's prebuilt binary back.
-    ours_fmu = build_fmu("vehicle", d / "ours")
+    # The build installs our wrapper (the session build's binaries: they depend on the model
+    # identifier only); the reference gets pythonfmu's prebuilt binary back.
+    ours_fmu = build_fmu("vehicle", d / "ours", wrappers=fmi_binaries_of([built_fmus / "vehicle.fmu"], d / "wrappers"))
     lib = compile_wrapper(d / "lib" / f"{MODEL_ID}.so", MODEL_ID)
     import pythonfmu
     pf_lib = Path(pythonfmu.__file__).parent / "resources" / "binaries" / "linux64" / "libpythonfmu-export.so"

@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from fmus.common.blas import single_blas_thread
 from fmus.track.model import TrackModel
 
 X0 = np.array([40.0, 37.8, 24.1, 21.9])
@@ -32,12 +33,13 @@ def test_moving_load_quasi_static(model):
     dt, v = 2e-4, 10.0
     x = X0.copy()
     errs = []
-    for i in range(round(0.6 / dt)):
-        x = x + v * dt
-        model.step(dt, x, loads)
-        if model.time > 0.1:
-            zs = model.static_deflection([x[0]], [P], [x[0]])[0]
-            errs.append(model.rail_z[0] / zs - 1.0)
+    with single_blas_thread():      # the one BLAS thread static_deflection takes, set once, not 2500 times
+        for i in range(round(0.6 / dt)):
+            x = x + v * dt
+            model.step(dt, x, loads)
+            if model.time > 0.1:
+                zs = model.static_deflection([x[0]], [P], [x[0]])[0]
+                errs.append(model.rail_z[0] / zs - 1.0)
     errs = np.array(errs)
     print(f"moving 10 m/s: max |z/z_static - 1| = {100 * np.max(np.abs(errs)):.3f} %, "
           f"mean {100 * errs.mean():+.3f} %")
