@@ -46,6 +46,11 @@ COST_S = {
     "tests/models/test_wheel_defects.py": 12,
 }
 
+#: the groups the two workers start with: one compiles the track's kernels, the other the
+#: vehicle's (a fresh clone has no numba cache: both compiling the same kernels at once would
+#: do the work twice; later groups load what the first ones cached)
+FIRST = ("tests/models/test_track_periodic.py", "tests/models/test_vehicle_model.py")
+
 
 def _is_worker(config) -> bool:
     return hasattr(config, "workerinput")
@@ -84,8 +89,8 @@ def _group(item) -> str:
 
 def pytest_collection_modifyitems(config, items):
     """In xdist's workers with ``--dist loadgroup``: each test in its file's group (or the
-    group of the costly session fixture it uses), the groups that need no FMU first, then
-    the costliest first (every worker collects the same order)."""
+    group of the costly session fixture it uses), the groups that need no FMU first (FIRST
+    the very first), then the costliest first (every worker collects the same order)."""
     if not (_is_worker(config) and config.getvalue("loadgroup")):       # set by xdist in its workers
         return
     needs_fmus = set()
@@ -95,7 +100,11 @@ def pytest_collection_modifyitems(config, items):
             needs_fmus.add(group)
         if item.get_closest_marker("xdist_group") is None:
             item.add_marker(pytest.mark.xdist_group(group))
-    items.sort(key=lambda item: (_group(item) in needs_fmus, -COST_S.get(_group(item), 0.0)))   # stable
+    def order(item):
+        group = _group(item)
+        return (group in needs_fmus, FIRST.index(group) if group in FIRST else len(FIRST), -COST_S.get(group, 0.0))
+
+    items.sort(key=order)       # stable: the tests of a group keep their order
 
 
 @pytest.fixture(scope="session")

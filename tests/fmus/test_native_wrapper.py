@@ -162,11 +162,14 @@ def ctx(tmp_path_factory, built_fmus):
     d = tmp_path_factory.mktemp("native_wrapper")
     # The build installs our wrapper (the session build's binaries: they depend on the model
     # identifier only); the reference gets pythonfmu's prebuilt binary back.
-    ours_fmu = build_fmu("vehicle", d / "ours", wrappers=fmi_binaries_of([built_fmus / "vehicle.fmu"], d / "wrappers"))
+    wrappers = fmi_binaries_of([built_fmus / "vehicle.fmu"], d / "wrappers")
+    ours_fmu = build_fmu("vehicle", d / "ours", wrappers=wrappers)
     lib = compile_wrapper(d / "lib" / f"{MODEL_ID}.so", MODEL_ID)
     import pythonfmu
     pf_lib = Path(pythonfmu.__file__).parent / "resources" / "binaries" / "linux64" / "libpythonfmu-export.so"
-    ref_fmu = install_into_fmu(ours_fmu, MODEL_ID, d / "ref" / "vehicle.fmu", library=pf_lib)
+    dll = wrappers / f"{MODEL_ID}.dll"          # the win64 binary as ours has it, where MinGW-w64 built one
+    ref_fmu = install_into_fmu(ours_fmu, MODEL_ID, d / "ref" / "vehicle.fmu", library=pf_lib,
+                               win64_library=dll if dll.is_file() else None)
     with zipfile.ZipFile(ref_fmu) as zr, zipfile.ZipFile(ours_fmu) as zo:
         assert sorted(zr.namelist()) == sorted(zo.namelist())
         assert zr.read(f"binaries/linux64/{MODEL_ID}.so") == pf_lib.read_bytes()
@@ -394,7 +397,8 @@ def _build_slave_fmu(tmp_path_factory, prefix: str, source: str):
     finally:
         sys.path[:] = saved_path
         sys.modules.pop(ident, None)
-    return ident, d, ref, install_into_fmu(ref, ident, d / "ours" / f"{ident}.fmu")
+    # Linux binary only: these FMUs run here, never under Wine (no MinGW-w64 cross-compile)
+    return ident, d, ref, install_into_fmu(ref, ident, d / "ours" / f"{ident}.fmu", win64=False)
 
 
 @pytest.fixture(scope="module")
