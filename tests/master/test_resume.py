@@ -156,7 +156,10 @@ def test_a_killed_run_is_resumed_to_the_bit(killed, reference, tmp_path):
     assert s["status"] == "ok" and s["recorded_rows"] == 4001 and s["macro_steps"] == 4000
     assert s["resumed"] == {"from_time_s": t_resume, "from_step": int(round(t_resume / 1e-4)),
                             "checkpoint": str(out / "checkpoints" / names[-1])}
-    assert s["checkpoints"]["every_steps"] == 1000 and s["checkpoints"]["last_at_s"] == 0.3
+    # the resumed run writes the 0.3 s checkpoint, unless the kill came after it (a loaded
+    # machine) and the run resumed from it: then it writes none (none at the stop time)
+    assert s["checkpoints"]["every_steps"] == 1000
+    assert (s["checkpoints"]["written"], s["checkpoints"]["last_at_s"]) == ((1, 0.3) if t_resume == 0.2 else (0, None))
     assert _checkpoints(out) == ["checkpoint_000002000.npz", "checkpoint_000003000.npz"]
     assert sorted(os.listdir(tmp)) == []       # the killed run's folders removed by the next start, its own too
 
