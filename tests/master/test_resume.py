@@ -156,11 +156,14 @@ def test_a_killed_run_is_resumed_to_the_bit(killed, reference, tmp_path):
     assert s["status"] == "ok" and s["recorded_rows"] == 4001 and s["macro_steps"] == 4000
     assert s["resumed"] == {"from_time_s": t_resume, "from_step": int(round(t_resume / 1e-4)),
                             "checkpoint": str(out / "checkpoints" / names[-1])}
-    # the resumed run writes the 0.3 s checkpoint, unless the kill came after it (a loaded
-    # machine) and the run resumed from it: then it writes none (none at the stop time)
+    # the resumed run's only possible checkpoint is at 0.3 s (none at the stop time): not when
+    # it resumed from there (the kill came after it), nor when the writer process had not
+    # written its rows by the run's end (a loaded machine: the run does not wait for the writer,
+    # orchestrator/master/checkpoint.py); the summary says what is on disk
     assert s["checkpoints"]["every_steps"] == 1000
-    assert (s["checkpoints"]["written"], s["checkpoints"]["last_at_s"]) == ((1, 0.3) if t_resume == 0.2 else (0, None))
-    assert _checkpoints(out) == ["checkpoint_000002000.npz", "checkpoint_000003000.npz"]
+    record = (s["checkpoints"]["written"], s["checkpoints"]["last_at_s"])
+    assert record in ([(1, 0.3), (0, None)] if t_resume == 0.2 else [(0, None)]), record
+    assert _checkpoints(out) == (["checkpoint_000002000.npz", "checkpoint_000003000.npz"] if record[0] else names)
     assert sorted(os.listdir(tmp)) == []       # the killed run's folders removed by the next start, its own too
 
 
