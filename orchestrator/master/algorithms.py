@@ -248,59 +248,25 @@ class GaussSeidel(Algorithm):
     Out-of-process instances that do not depend on each other within the step step at
     once: in each wave (:func:`_waves`) every worker gets its step before any reply is
     read, and the in-process instances of the wave step meanwhile. The values every
-    instance sees are those of the sequential order, so the results are the same."""
+    instance sees are those of the sequential order, so the results are the same. With no
+    worker to overlap, every wave is one instance: the plain sequential order."""
 
     name = "gauss-seidel"
     gauss_seidel = True
 
     def prepare(self, execution) -> None:
         super().prepare(execution)
-        #: the waves, each as (its plans, those out of process, those in process), when one
-        #: wave has more than one instance, one of them out of process; else None (the
-        #: plain sequential loop)
-        self.waves = None
         waves = _waves(self.plans)
-        if any(len(w) > 1 and any(p.instance.remote for p in w) for w in waves):
-            self.waves = [(w, tuple(p for p in w if p.instance.remote), tuple(p for p in w if not p.instance.remote))
-                          for w in waves]
+        if not any(len(w) > 1 and any(p.instance.remote for p in w) for w in waves):
+            waves = [(p,) for p in self.plans]
+        #: the waves, each as (its plans, those out of process, those in process)
+        self.waves = [(w, tuple(p for p in w if p.instance.remote), tuple(p for p in w if not p.instance.remote))
+                      for w in waves]
 
     def step(self, t: float, h: float) -> None:
-        if self.waves is not None:
-            return self._step_waves(t, h)
-        self._begin(t, h)
-        if self.extrapolation:
-            self.set_step_ratio(h)
-        fail, keep = self.fail, self.extrapolation
-        plan, what = None, "fmi2SetReal"
-        try:
-            for plan in self.plans:
-                if plan.gathers:
-                    self._gather(plan, t, plan.index)
-                port = plan.port
-                what = "fmi2SetReal"
-                st = port.push()
-                if st > 1:
-                    fail(plan.instance, what, st, t, h)
-                what = "fmi2DoStep"
-                st = port.step()
-                if st > 1:
-                    fail(plan.instance, what, st, t, h)
-                what = "fmi2GetReal"
-                if keep:
-                    self._keep_previous(plan)
-                st = port.pull()
-                if st > 1:
-                    fail(plan.instance, what, st, t, h)
-        except CosimError:
-            raise
-        except Exception as exc:       # an out-of-process step: the worker's error or death
-            fail(plan.instance, what, exc, t, h)
-        self._end(h)
-
-    def _step_waves(self, t: float, h: float) -> None:
-        """:meth:`step` wave by wave: the wave's inputs gathered and pushed, its workers'
-        steps sent, its in-process instances stepped meanwhile, then its workers' replies
-        read (a worker's error or death is raised by ``pull()``)."""
+        """One macro step, wave by wave: the wave's inputs gathered and pushed, its
+        workers' steps sent, its in-process instances stepped meanwhile, then its workers'
+        replies read (a worker's error or death is raised by ``pull()``)."""
         self._begin(t, h)
         if self.extrapolation:
             self.set_step_ratio(h)
@@ -318,13 +284,19 @@ class GaussSeidel(Algorithm):
                 what = "fmi2DoStep"
                 for plan in remote:
                     plan.port.step()           # sends the request (raises if the worker is gone)
-                for plan in local + remote:    # the in-process ones step while the workers do
-                    if plan in local:
-                        what = "fmi2DoStep"
-                        st = plan.port.step()
-                        if st > 1:
-                            fail(plan.instance, what, st, t, h)
+                for plan in local:             # they step while the workers do
+                    what = "fmi2DoStep"
+                    st = plan.port.step()
+                    if st > 1:
+                        fail(plan.instance, what, st, t, h)
                     what = "fmi2GetReal"
+                    if keep:
+                        self._keep_previous(plan)
+                    st = plan.port.pull()
+                    if st > 1:
+                        fail(plan.instance, what, st, t, h)
+                what = "fmi2GetReal"
+                for plan in remote:
                     if keep:
                         self._keep_previous(plan)
                     st = plan.port.pull()

@@ -95,9 +95,8 @@ def test_track_identical_in_and_out_of_process(fmu_dir, tmp_path, algorithm, oop
     assert res.summary["out_of_process"] == (["vehicle", "track", "traction"] if oop == "all" else ["track"])
 
 
-def _wave_names(execution) -> list[list[str]] | None:
-    waves = execution.algorithm.waves
-    return None if waves is None else [[p.instance.name for p in w] for w, _, _ in waves]
+def _wave_names(execution) -> list[list[str]]:
+    return [[p.instance.name for p in w] for w, _, _ in execution.algorithm.waves]
 
 
 def test_gauss_seidel_waves(fmu_dir):
@@ -113,10 +112,11 @@ def test_gauss_seidel_waves(fmu_dir):
         finally:
             m.close()
 
-    assert waves(None) is None
+    one_by_one = [["vehicle"], ["track"], ["traction"]]
+    assert waves(None) == one_by_one
     assert waves("all") == [["vehicle"], ["track", "traction"]]
     assert waves({"traction"}) == [["vehicle"], ["track", "traction"]]
-    assert waves("all", rigid_rail=True) is None
+    assert waves("all", rigid_rail=True) == [["vehicle"], ["traction"]]
 
 
 def test_fmu_fatal_in_a_wave_same_error_as_in_process(fmu_dir, tmp_path):
